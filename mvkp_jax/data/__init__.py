@@ -1,0 +1,1 @@
+"""Data: the embedded synthetic benchmark, real-dataset loaders, preprocessing, batching."""

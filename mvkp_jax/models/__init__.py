@@ -1,0 +1,1 @@
+"""Flax NNX networks: the descriptor encoder and the pose network."""
