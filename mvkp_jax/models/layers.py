@@ -1,0 +1,139 @@
+"""Shared convolutional building blocks (NHWC): conv-BN-ReLU, torch-style max pooling, Inception.
+
+Parameter names follow torchvision's GoogLeNet (``conv``/``bn`` inside a block, ``branch1`` ..
+``branch4`` inside an Inception block, list indices inside a branch) so that converted
+ImageNet weights map onto them by path.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Protocol
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+# torch BatchNorm2d momentum 0.1 updates running = 0.9 * running + 0.1 * batch; Flax's
+# ``momentum`` is the weight of the old value.
+BN_MOMENTUM = 0.9
+BN_EPSILON = 1e-3  # torchvision BasicConv2d
+
+
+def _explicit_padding(padding: str | int) -> str | tuple[tuple[int, int], tuple[int, int]]:
+    if isinstance(padding, str):
+        if padding not in ("SAME", "VALID"):
+            raise ValueError(f"padding must be 'SAME', 'VALID' or an int, got {padding!r}")
+        return padding
+    if padding < 0:
+        raise ValueError(f"padding must be >= 0, got {padding}")
+    return ((padding, padding), (padding, padding))
+
+
+class ConvBN(nnx.Module):
+    """Convolution without bias, BatchNorm (eps 1e-3) and ReLU: torchvision's BasicConv2d.
+
+    Args:
+      in_ch: input channels.
+      out_ch: output channels.
+      kernel: square kernel size.
+      stride: convolution stride.
+      padding: 'SAME', 'VALID' or a symmetric pixel count (torch's ``padding=int``).
+      momentum: BatchNorm running-average momentum (Flax convention, weight of the old value).
+      rngs: parameter initialisation keys.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int, kernel: int, stride: int = 1,
+                 padding: str | int = "SAME", *, momentum: float = BN_MOMENTUM,
+                 rngs: nnx.Rngs) -> None:
+        self.conv = nnx.Conv(in_ch, out_ch, (kernel, kernel), strides=stride,
+                             padding=_explicit_padding(padding), use_bias=False, rngs=rngs)
+        self.bn = nnx.BatchNorm(out_ch, momentum=momentum, epsilon=BN_EPSILON, rngs=rngs)
+
+    def __call__(self, x: jax.Array, *, train: bool = False) -> jax.Array:
+        """x: (B, H, W, in_ch) -> (B, H', W', out_ch); BatchNorm uses batch stats if train."""
+        return jax.nn.relu(self.bn(self.conv(x), use_running_average=not train))
+
+
+def pool_output_size(size: int, kernel: int, stride: int, padding: int = 0,
+                     ceil_mode: bool = False) -> int:
+    """Output length of torch ``MaxPool2d`` along one axis (including its ceil-mode rule)."""
+    span = size + 2 * padding - kernel
+    if span < 0:
+        raise ValueError(f"pooling window {kernel} (padding {padding}) exceeds input size {size}")
+    out = (math.ceil(span / stride) if ceil_mode else span // stride) + 1
+    # torch drops a last window that would start in the right padding.
+    if ceil_mode and (out - 1) * stride >= size + padding:
+        out -= 1
+    return out
+
+
+def max_pool(x: jax.Array, kernel: int, stride: int, padding: int = 0,
+             ceil_mode: bool = False) -> jax.Array:
+    """torch ``MaxPool2d(kernel, stride, padding, ceil_mode)`` on NHWC input.
+
+    Padding never wins the max (it is -inf), as in torch.
+
+    Args:
+      x: (B, H, W, C).
+    Returns:
+      (B, H', W', C) with H' = ``pool_output_size(H, ...)``.
+    """
+    pads = [(0, 0)]
+    for size in x.shape[1:3]:
+        out = pool_output_size(size, kernel, stride, padding, ceil_mode)
+        pads.append((padding, (out - 1) * stride + kernel - size - padding))
+    pads.append((0, 0))
+    return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, kernel, kernel, 1),
+                                 (1, stride, stride, 1), pads)
+
+
+class SpatialBlock(Protocol):
+    """A k x k conv-BN-ReLU-like block: ``(x, *, train) -> y``, same spatial size."""
+
+    def __call__(self, x: jax.Array, *, train: bool = False) -> jax.Array: ...
+
+
+SpatialBlockFactory = Callable[[int, int, int, nnx.Rngs], SpatialBlock]
+"""``factory(in_ch, out_ch, kernel, rngs)`` builds the k x k block of an Inception branch."""
+
+
+def conv_bn_same(in_ch: int, out_ch: int, kernel: int, rngs: nnx.Rngs) -> ConvBN:
+    """Default spatial block: a k x k ConvBN with 'SAME' (= torch ``padding=k // 2``) padding."""
+    return ConvBN(in_ch, out_ch, kernel, padding="SAME", rngs=rngs)
+
+
+class Inception(nnx.Module):
+    """torchvision GoogLeNet Inception block (four branches concatenated on channels).
+
+    branch1: 1x1 (c1); branch2: 1x1 (c3r) -> 3x3 (c3); branch3: 1x1 (c5r) -> k5 x k5 (c5);
+    branch4: 3x3/1 max pool -> 1x1 (pool_proj). torchvision uses a 3x3 kernel in the "5x5"
+    branch (``c5_kernel=3``, needed to load its weights); 5 gives the original paper's block.
+
+    Args:
+      in_ch, c1, c3r, c3, c5r, c5, pool_proj: channel counts as in torchvision.
+      c5_kernel: kernel of branch3's spatial conv.
+      spatial_block: factory for the k x k block of branches 2 and 3 (e.g. a conv spatial
+        transformer); defaults to a ConvBN.
+      rngs: parameter initialisation keys.
+    """
+
+    def __init__(self, in_ch: int, c1: int, c3r: int, c3: int, c5r: int, c5: int,
+                 pool_proj: int, *, c5_kernel: int = 3,
+                 spatial_block: SpatialBlockFactory = conv_bn_same, rngs: nnx.Rngs) -> None:
+        self.out_ch = c1 + c3 + c5 + pool_proj
+        self.branch1 = ConvBN(in_ch, c1, 1, rngs=rngs)
+        self.branch2 = nnx.List([ConvBN(in_ch, c3r, 1, rngs=rngs),
+                                 spatial_block(c3r, c3, 3, rngs)])
+        self.branch3 = nnx.List([ConvBN(in_ch, c5r, 1, rngs=rngs),
+                                 spatial_block(c5r, c5, c5_kernel, rngs)])
+        # Index 1 like torchvision, whose branch4 is Sequential(MaxPool2d, BasicConv2d).
+        self.branch4 = nnx.Dict({"1": ConvBN(in_ch, pool_proj, 1, rngs=rngs)})
+
+    def __call__(self, x: jax.Array, *, train: bool = False) -> jax.Array:
+        """x: (B, H, W, in_ch) -> (B, H, W, c1 + c3 + c5 + pool_proj)."""
+        b1 = self.branch1(x, train=train)
+        b2 = self.branch2[1](self.branch2[0](x, train=train), train=train)
+        b3 = self.branch3[1](self.branch3[0](x, train=train), train=train)
+        b4 = self.branch4["1"](max_pool(x, 3, 1, 1, ceil_mode=True), train=train)
+        return jnp.concatenate([b1, b2, b3, b4], axis=-1)
