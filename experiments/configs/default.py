@@ -1,0 +1,86 @@
+"""The default configuration: every field the experiments read, with CPU-sized values.
+
+Variants import this and override a few fields. Any field can be overridden on the command
+line, e.g. ``--config.model.num_views=5``.
+"""
+
+import ml_collections
+
+
+def get_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.name = "default"
+    c.category = "chair"
+    c.seed = 0
+    # "method": stage 1 descriptors + stage 2 pose network. "baseline": direct viewpoint
+    # classification from the image with the same encoder trunk and budget.
+    c.method = "method"
+
+    c.data = ml_collections.ConfigDict()
+    c.data.source = "synthetic"  # synthetic | pascal3d | objectnet3d (see mvkp_jax.data.real)
+    c.data.root = ""  # real data root, or a synthetic set; "" = generate into <workdir>/data
+    c.data.image_size = 96
+    c.data.num_train = 1200
+    c.data.num_val = 150
+    c.data.num_test = 300
+    c.data.num_template_renders = 400  # the authors used 8,000 per class
+    c.data.regime = "N"  # N: real-like only; D: adds clean renders of other instances
+    c.data.num_clean_renders = 1200
+    c.data.backgrounds_dir = ""
+    c.data.augment = ml_collections.ConfigDict()
+    c.data.augment.color_prob = 0.4
+    c.data.augment.color_range = (0.8, 1.2)
+    c.data.augment.resize_prob = 0.4
+    c.data.augment.resize_fractions = (0.25, 0.5)  # 224 -> 56 or 112 in the authors' code
+
+    c.model = ml_collections.ConfigDict()
+    c.model.num_views = 3
+    c.model.template_elevation = 10.0
+    c.model.encoder = ml_collections.ConfigDict()
+    c.model.encoder.width = 0.25
+    c.model.encoder.descriptor_dim = 64
+    c.model.encoder.use_conv_stn = True
+    c.model.encoder.pretrained = ""  # torchvision googlenet state_dict exported as .npz
+    c.model.correspondence = ml_collections.ConfigDict()
+    c.model.correspondence.variant = "softmax"
+    c.model.correspondence.temperature = 0.05
+    c.model.pose = ml_collections.ConfigDict()
+    c.model.pose.width = 0.25
+    c.model.pose.use_query_branch = True
+    c.model.pose.dropout = 0.5
+    c.model.pose.bins = (360, 90, 50)
+
+    c.descriptor = ml_collections.ConfigDict()
+    c.descriptor.steps = 1500
+    c.descriptor.batch_size = 8
+    c.descriptor.optimizer = "adam"
+    c.descriptor.learning_rate = 1e-3
+    c.descriptor.weight_decay = 0.0
+    c.descriptor.schedule = "cosine"
+    c.descriptor.loss = "contrastive"
+    c.descriptor.loss_kwargs = ml_collections.ConfigDict(
+        {"margin": 1.0, "hard_fraction": 0.5, "hard_min_cells": 4.0})
+    c.descriptor.eval_every = 500
+    c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
+
+    c.pose = ml_collections.ConfigDict()
+    c.pose.steps = 3000
+    c.pose.batch_size = 16
+    c.pose.optimizer = "adam"
+    c.pose.learning_rate = 1e-3
+    c.pose.weight_decay = 1e-4
+    c.pose.schedule = "cosine"
+    c.pose.loss = "render_for_cnn"
+    c.pose.loss_weights = (1.0, 0.5, 0.5)
+    c.pose.finetune_encoder = False
+    c.pose.eval_every = 500
+    c.pose.decode = "soft"
+
+    c.checkpoint = ml_collections.ConfigDict()
+    c.checkpoint.every = 250
+    c.checkpoint.keep = 2
+
+    c.log_every = 25
+    c.tensorboard = False
+    c.progress = True
+    return c

@@ -1,0 +1,29 @@
+"""The authors' sizes (METHOD.md section 3): for a GPU."""
+
+from experiments.configs import default
+
+
+def get_config():
+    c = default.get_config()
+    c.name = "paper"
+    c.data.image_size = 224
+    c.data.num_train = 20000
+    c.data.num_template_renders = 8000
+    c.model.encoder.width = 1.0
+    c.model.encoder.descriptor_dim = 128
+    c.model.pose.width = 1.0
+    c.model.correspondence.variant = "authors"
+    c.descriptor.steps = 100_000
+    c.descriptor.batch_size = 12
+    c.descriptor.learning_rate = 9e-5
+    c.descriptor.schedule = "step"
+    c.descriptor.schedule_kwargs = {"every": 20_000, "factor": 0.1}
+    c.pose.steps = 60_000
+    c.pose.batch_size = 8
+    c.pose.learning_rate = 1e-3
+    c.pose.weight_decay = 1e-4
+    c.pose.schedule = "constant"
+    c.pose.loss = "authors"
+    c.pose.decode = "argmax"
+    c.checkpoint.every = 2000
+    return c

@@ -1,0 +1,1 @@
+"""Training: optimisers by name, pure train steps, loops, Orbax checkpoints, metric writers."""

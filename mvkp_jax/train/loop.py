@@ -1,0 +1,119 @@
+"""The training loop shared by every stage: resume, steps, NaN stop, logging, checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, Mapping
+
+import jax
+import numpy as np
+from absl import logging
+from tqdm.auto import tqdm
+
+from mvkp_jax.train.checkpoint import Checkpointer
+from mvkp_jax.train.state import TrainState
+from mvkp_jax.train.writer import MetricWriter
+
+
+class NonFiniteLossError(FloatingPointError):
+    """Training produced a NaN or infinite loss."""
+
+
+@dataclasses.dataclass
+class LoopConfig:
+    """How long to train and how often to log, evaluate and checkpoint."""
+
+    num_steps: int
+    log_every: int = 10
+    eval_every: int = 0  # 0: evaluate only at the end
+    checkpoint_every: int = 100
+    best_metric: str | None = None  # a key of eval_fn's result, e.g. "med_err"
+    best_mode: str = "min"
+    progress: bool = True
+
+
+def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState, dict], Any],
+             batch_fn: Callable[[int], dict], loop: LoopConfig, checkpointer: Checkpointer,
+             writer: MetricWriter, meta: Mapping[str, Any],
+             eval_fn: Callable[[TrainState], Mapping[str, float]] | None = None,
+             ) -> TrainState:
+    """Train ``state`` to ``loop.num_steps``, resuming from the stage's latest checkpoint.
+
+    ``batch_fn(step)`` must be a pure function of the step (the data position), so that a
+    resumed run sees exactly the batches an uninterrupted one would. A checkpoint is written
+    every ``checkpoint_every`` steps, on KeyboardInterrupt, and at the end.
+    """
+    start = checkpointer.latest_step()
+    if start is not None:
+        state, saved_meta = checkpointer.restore(state)
+        logging.info("%s: resumed from step %d (%s)", stage, start, checkpointer.directory)
+        if int(saved_meta.get("step", start)) != int(state.step):
+            raise RuntimeError(f"{checkpointer.directory}: meta step {saved_meta.get('step')} "
+                               f"does not match the state's step {int(state.step)}")
+    step = int(state.step)
+
+    def save(step_: int, st: TrainState) -> None:
+        checkpointer.save(step_, st, {**meta, "stage": stage, "step": step_,
+                                      "data_position": step_})
+
+    def evaluate(step_: int, st: TrainState) -> None:
+        if eval_fn is None:
+            return
+        result = dict(eval_fn(st))
+        writer.write_scalars(step_, {f"val_{k}": v for k, v in result.items()
+                                     if np.ndim(v) == 0}, stage=stage)
+        logging.info("%s step %d eval: %s", stage, step_, {k: round(float(v), 4)
+                                                           for k, v in result.items()
+                                                           if np.ndim(v) == 0})
+        if loop.best_metric is not None:
+            if loop.best_metric not in result:
+                raise KeyError(f"best_metric {loop.best_metric!r} not in eval results "
+                               f"{sorted(result)}")
+            checkpointer.save_best(step_, st, {**meta, "stage": stage, "step": step_},
+                                   float(result[loop.best_metric]), mode=loop.best_mode)
+
+    bar = tqdm(total=loop.num_steps, initial=step, desc=stage, disable=not loop.progress,
+               dynamic_ncols=True, mininterval=1.0)
+    t_last, n_last = time.perf_counter(), step
+    try:
+        while step < loop.num_steps:
+            batch = batch_fn(step)
+            state, metrics = train_step(state, batch)
+            step += 1
+            loss = float(metrics["loss"])
+            if not math.isfinite(loss):
+                raise NonFiniteLossError(
+                    f"{stage}: loss is {loss} at step {step} (the step's update was not "
+                    f"saved; the last checkpoint is step {checkpointer.latest_step()}). "
+                    "Lower the learning rate or check the data for NaN/inf values.")
+            bar.update(1)
+            if step % loop.log_every == 0 or step == loop.num_steps:
+                now = time.perf_counter()
+                scalars = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
+                scalars["steps_per_s"] = (step - n_last) / max(now - t_last, 1e-9)
+                t_last, n_last = now, step
+                writer.write_scalars(step, scalars, stage=stage)
+                bar.set_postfix(loss=f"{loss:.4f}")
+            if loop.eval_every and step % loop.eval_every == 0 and step < loop.num_steps:
+                evaluate(step, state)
+            if step % loop.checkpoint_every == 0 and step < loop.num_steps:
+                save(step, state)
+    except KeyboardInterrupt:
+        try:
+            jax.block_until_ready(state)
+            save(step, state)
+            logging.warning("%s: interrupted; saved step %d to %s", stage, step,
+                            checkpointer.directory)
+        except RuntimeError:  # interrupted inside the step: its donated input is gone
+            logging.warning("%s: interrupted mid-step; resume from step %s", stage,
+                            checkpointer.latest_step())
+        raise
+    finally:
+        bar.close()
+        writer.flush()
+    if checkpointer.latest_step() != step:
+        save(step, state)
+    evaluate(step, state)
+    return state

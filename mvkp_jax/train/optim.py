@@ -1,0 +1,56 @@
+"""Optimisers and learning-rate schedules chosen by name from the config."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import optax
+
+OPTIMIZERS: dict[str, Callable[..., optax.GradientTransformation]] = {
+    "adam": lambda lr, weight_decay=0.0, **kw: (
+        optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(lr, **kw))
+        if weight_decay else optax.adam(lr, **kw)),
+    "adamw": lambda lr, weight_decay=1e-4, **kw: optax.adamw(lr, weight_decay=weight_decay, **kw),
+    "sgd": lambda lr, weight_decay=0.0, momentum=0.9, **kw: optax.chain(
+        optax.add_decayed_weights(weight_decay), optax.sgd(lr, momentum=momentum, **kw)),
+    "lamb": lambda lr, weight_decay=0.0, **kw: optax.lamb(lr, weight_decay=weight_decay, **kw),
+}
+
+
+def _step_schedule(lr: float, steps: int, *, every: int = 0, factor: float = 0.1, **_):
+    """The authors' schedule: lr x ``factor`` every ``every`` steps (never when 0)."""
+    if every <= 0:
+        return optax.constant_schedule(lr)
+    boundaries = {int(k * every): factor for k in range(1, max(1, steps // every) + 1)}
+    return optax.piecewise_constant_schedule(lr, boundaries)
+
+
+SCHEDULES: dict[str, Callable[..., optax.Schedule]] = {
+    "constant": lambda lr, steps, **_: optax.constant_schedule(lr),
+    "step": _step_schedule,
+    "cosine": lambda lr, steps, warmup=0, **_: optax.warmup_cosine_decay_schedule(
+        0.0 if warmup else lr, lr, max(warmup, 0), max(steps, warmup + 1), lr * 0.01),
+}
+
+
+def _pick(registry: Mapping[str, Any], name: str, kind: str):
+    if name not in registry:
+        raise ValueError(f"unknown {kind} {name!r}; valid names: {sorted(registry)}")
+    return registry[name]
+
+
+def make_optimizer(name: str, learning_rate: float, *, steps: int, schedule: str = "constant",
+                   schedule_kwargs: Mapping[str, Any] | None = None,
+                   clip_norm: float | None = None, **kwargs) -> optax.GradientTransformation:
+    """Build ``name`` (see ``OPTIMIZERS``) with a ``schedule`` (see ``SCHEDULES``).
+
+    Example:
+      >>> tx = make_optimizer("adam", 1e-3, steps=1000, schedule="cosine")
+    """
+    if not learning_rate > 0:
+        raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
+    lr = _pick(SCHEDULES, schedule, "schedule")(learning_rate, steps, **dict(schedule_kwargs or {}))
+    tx = _pick(OPTIMIZERS, name, "optimizer")(lr, **kwargs)
+    if clip_norm:
+        tx = optax.chain(optax.clip_by_global_norm(clip_norm), tx)
+    return tx
