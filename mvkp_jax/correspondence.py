@@ -1,0 +1,334 @@
+"""Keypoint descriptors and multi-view keypoint correspondence maps (mvK), METHOD.md section 2.
+
+Coordinates. Keypoints are (x, y) in input-image pixels with pixel centres at +0.5
+(``mvkp_jax.data.batch``). An encoder of stride ``s`` gives feature cell (i, j) the pixels
+[s*j, s*(j+1)) x [s*i, s*(i+1)), so the cell centre lies at pixel s*(j + 0.5): a keypoint sits at
+feature-grid coordinates ``(u, v) = (x / s - 0.5, y / s - 0.5)``, where integer (u, v) is a cell
+centre. Bilinear sampling clamps (u, v) to the grid (border clamp); nearest sampling takes the
+cell ``floor(x / s)`` (clamped), i.e. the cell whose pixels contain the keypoint.
+
+Layout of mvK. ``correspondence_maps`` returns (B, h, w, m*N) NHWC with channel
+``view * N + k`` (keypoint k of template view ``view``): the pose network's correlation branch
+consumes exactly this layout. Each channel is one map over the query's h*w cells.
+
+Variants of one map (descriptors unit norm, so s = <L1(x_k), L2(i, j)> lies in [-1, 1]):
+
+* ``"softmax"`` (paper, default): C = softmax over all (i, j) of relu(s) / temperature.
+  With temperature 1 the logits span at most [0, 1] and the map over 56*56 cells is nearly
+  flat (peak ~1e-3); ``DEFAULT_TEMPERATURE`` was chosen by measuring peak value and effective
+  support (exp(entropy)) on a spatially smooth descriptor field, see
+  ``benchmarks/correspondence.py --temperature-sweep`` and ``DEFAULT_TEMPERATURE``.
+* ``"authors"``: the authors' code, 10 * relu(s) / sum_(i,j) exp(relu(s)), optionally after a
+  bilinear resize of the query map (``resize_to=28`` as in their code; no re-normalisation,
+  no antialiasing, which is what ``F.interpolate(mode="bilinear")`` did). No temperature.
+
+Invisible template keypoints (``keypoint_mask`` False) give all-zero maps.
+
+NaN policy. Shapes are checked at trace time (``ValueError`` naming the argument). Values are not
+checked inside the compiled functions, which would add a host callback (``jax.debug``) or a
+``checkify`` error state to every call; instead ``check_finite`` is a host-side check the
+inference path runs once on its inputs (cached template descriptors, query images).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+Variant = Literal["softmax", "authors"]
+VARIANTS: tuple[str, ...] = ("softmax", "authors")
+
+DEFAULT_STRIDE = 4
+# Measured (benchmarks/correspondence.py, "temperature_sweep": 56x56 Gaussian-smoothed random
+# unit-descriptor field, smoothing 1-2 cells, keypoint descriptor = the field at one cell plus
+# noise, cos 0.95): T = 1 spreads the map over ~3120 of 3136 cells (peak 8e-4); T = 0.1 over
+# 23-33 effective cells (exp entropy) with 77-81% of the mass within 2 cells of the match;
+# T = 0.05 over 1.5-9 cells with 97-100% there; T = 0.01 is one-hot. Trained descriptors have a
+# higher background similarity than this field, which flattens maps, hence the lower end.
+DEFAULT_TEMPERATURE = 0.05
+_NORM_EPS = 1e-12
+
+
+# --------------------------------------------------------------------------- input checks
+
+
+def _check_rank(name: str, x: jax.Array, rank: int, expected: str) -> None:
+    if x.ndim != rank:
+        raise ValueError(f"{name} must have shape {expected}; got {tuple(x.shape)}")
+
+
+def _check_descriptor_map(name: str, x: jax.Array, rank: int, expected: str) -> None:
+    """Rank check plus a refusal of what is almost surely an RGB image (d == 3)."""
+    _check_rank(name, x, rank, expected)
+    if x.shape[-1] == 3:
+        raise ValueError(
+            f"{name} must be an NHWC descriptor map {expected}; got {tuple(x.shape)}, whose "
+            "last axis of 3 looks like an RGB image (run the encoder first)")
+
+
+def _check_same_d(map_name: str, map_shape: tuple[int, ...], desc_name: str,
+                  d: int, expected: str) -> None:
+    if map_shape[-1] == d:
+        return
+    hint = ""
+    if len(map_shape) >= 3 and map_shape[-3] == d:
+        hint = f" ({map_name} looks like NCHW: descriptors must be on the LAST axis, NHWC)"
+    raise ValueError(f"{map_name} {expected} has d={map_shape[-1]} but {desc_name} has d={d}; "
+                     f"got {map_name} {tuple(map_shape)}{hint}")
+
+
+def check_finite(name: str, x: ArrayLike) -> None:
+    """Host-side NaN / inf check for inputs of the compiled functions.
+
+    Args:
+      name: argument name used in the error.
+      x: any array (brought to the host).
+
+    Raises:
+      ValueError: naming ``name`` and how many entries are not finite.
+    """
+    arr = np.asarray(x)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        raise ValueError(f"{name} contains {int(bad.sum())} NaN or infinite values "
+                         f"(of {arr.size}, shape {arr.shape})")
+
+
+# --------------------------------------------------------------------------- descriptors
+
+
+def keypoints_to_grid(keypoints_xy: ArrayLike, stride: int = DEFAULT_STRIDE) -> jax.Array:
+    """Input-image pixel coordinates -> feature-grid coordinates (cell centres are integers).
+
+    Args:
+      keypoints_xy: (..., 2) pixel (x, y), pixel centres at +0.5.
+      stride: encoder stride s.
+
+    Returns:
+      (..., 2) grid (u, v) = (x / s - 0.5, y / s - 0.5).
+    """
+    return jnp.asarray(keypoints_xy, jnp.float32) / stride - 0.5
+
+
+def _normalise(x: jax.Array) -> jax.Array:
+    return x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), _NORM_EPS)
+
+
+def sample_descriptors(desc_map: ArrayLike, keypoints_xy: ArrayLike,
+                       stride: int = DEFAULT_STRIDE, *,
+                       mode: Literal["bilinear", "nearest"] = "bilinear") -> jax.Array:
+    """Descriptors of one map at keypoint locations.
+
+    Bilinear interpolation of unit vectors shortens them, so the result is re-normalised to
+    unit norm (the correspondence logits then stay cosine similarities in [-1, 1]).
+
+    Args:
+      desc_map: (h, w, d) descriptor map, NHWC without batch.
+      keypoints_xy: (N, 2) keypoints (x, y) in input pixels.
+      stride: encoder stride.
+      mode: ``"bilinear"`` (border clamp) or ``"nearest"`` (cell floor(x / stride), clamped).
+
+    Returns:
+      (N, d) unit-norm descriptors.
+    """
+    desc_map = jnp.asarray(desc_map)
+    keypoints_xy = jnp.asarray(keypoints_xy, jnp.float32)
+    _check_descriptor_map("desc_map", desc_map, 3, "(h, w, d)")
+    _check_rank("keypoints_xy", keypoints_xy, 2, "(N, 2)")
+    if keypoints_xy.shape[-1] != 2:
+        raise ValueError(f"keypoints_xy must have shape (N, 2) (x, y); got {keypoints_xy.shape}")
+    h, w, _ = desc_map.shape
+    if mode == "nearest":
+        j = jnp.clip(jnp.floor(keypoints_xy[:, 0] / stride), 0, w - 1).astype(jnp.int32)
+        i = jnp.clip(jnp.floor(keypoints_xy[:, 1] / stride), 0, h - 1).astype(jnp.int32)
+        return _normalise(desc_map[i, j])
+    if mode != "bilinear":
+        raise ValueError(f"mode must be 'bilinear' or 'nearest'; got {mode!r}")
+    uv = keypoints_to_grid(keypoints_xy, stride)
+    u = jnp.clip(uv[:, 0], 0.0, w - 1.0)
+    v = jnp.clip(uv[:, 1], 0.0, h - 1.0)
+    j0 = jnp.floor(u).astype(jnp.int32)
+    i0 = jnp.floor(v).astype(jnp.int32)
+    j1 = jnp.minimum(j0 + 1, w - 1)
+    i1 = jnp.minimum(i0 + 1, h - 1)
+    fu = (u - j0)[:, None]
+    fv = (v - i0)[:, None]
+    top = desc_map[i0, j0] * (1 - fu) + desc_map[i0, j1] * fu
+    bottom = desc_map[i1, j0] * (1 - fu) + desc_map[i1, j1] * fu
+    return _normalise(top * (1 - fv) + bottom * fv)
+
+
+def template_keypoint_descriptors(template_maps: ArrayLike, template_keypoints: ArrayLike,
+                                  stride: int = DEFAULT_STRIDE, *,
+                                  mode: Literal["bilinear", "nearest"] = "bilinear"
+                                  ) -> jax.Array:
+    """Keypoint descriptors of the m template views (cache these at inference).
+
+    Args:
+      template_maps: (m, h, w, d) descriptor maps of the template renders.
+      template_keypoints: (m, N, 2) projected template keypoints (x, y) in input pixels.
+      stride: encoder stride.
+      mode: see ``sample_descriptors``.
+
+    Returns:
+      (m, N, d) unit-norm keypoint descriptors.
+    """
+    template_maps = jnp.asarray(template_maps)
+    template_keypoints = jnp.asarray(template_keypoints, jnp.float32)
+    _check_descriptor_map("template_maps", template_maps, 4, "(m, h, w, d)")
+    _check_rank("template_keypoints", template_keypoints, 3, "(m, N, 2)")
+    if (template_keypoints.shape[0] != template_maps.shape[0]
+            or template_keypoints.shape[-1] != 2):
+        raise ValueError(f"template_keypoints must have shape (m={template_maps.shape[0]}, N, 2);"
+                         f" got {template_keypoints.shape}")
+    sample = functools.partial(sample_descriptors, stride=stride, mode=mode)
+    return jax.vmap(sample)(template_maps, template_keypoints)
+
+
+# --------------------------------------------------------------------------- reference path
+
+
+def _resize(query_map: jax.Array, resize_to: int | None) -> jax.Array:
+    """Bilinear, half-pixel, no antialiasing: (..., h, w, d) -> (..., r, r, d)."""
+    if resize_to is None or query_map.shape[-3:-1] == (resize_to, resize_to):
+        return query_map
+    shape = (*query_map.shape[:-3], resize_to, resize_to, query_map.shape[-1])
+    return jax.image.resize(query_map, shape, "bilinear", antialias=False)
+
+
+def pair_correspondence(query_map: ArrayLike, keypoint_desc: ArrayLike, *,
+                        variant: Variant = "softmax",
+                        temperature: float = DEFAULT_TEMPERATURE,
+                        resize_to: int | None = None) -> jax.Array:
+    """Correspondence maps of N template keypoints over one query map (reference form).
+
+    Args:
+      query_map: (h, w, d) unit-norm query descriptors.
+      keypoint_desc: (N, d) unit-norm template keypoint descriptors.
+      variant: ``"softmax"`` (paper) or ``"authors"`` (code), see the module docstring.
+      temperature: softmax temperature (``"softmax"`` only).
+      resize_to: ``"authors"`` only: bilinear resize of the query map to this square size.
+
+    Returns:
+      (h, w, N) maps (h = w = resize_to when resizing); softmax maps sum to 1 over (h, w).
+    """
+    query_map = jnp.asarray(query_map)
+    keypoint_desc = jnp.asarray(keypoint_desc)
+    _check_descriptor_map("query_map", query_map, 3, "(h, w, d)")
+    _check_rank("keypoint_desc", keypoint_desc, 2, "(N, d)")
+    _check_same_d("query_map", query_map.shape, "keypoint_desc", keypoint_desc.shape[-1],
+                  "(h, w, d)")
+    _check_variant(variant, resize_to, temperature)
+    if variant == "authors":
+        query_map = _resize(query_map, resize_to)
+    h, w, _ = query_map.shape
+    scores = jax.nn.relu(jnp.einsum("hwd,nd->hwn", query_map, keypoint_desc))
+    flat = scores.reshape(h * w, -1)
+    if variant == "softmax":
+        out = jax.nn.softmax(flat / temperature, axis=0)
+    else:
+        out = 10.0 * flat / jnp.sum(jnp.exp(flat), axis=0, keepdims=True)
+    return out.reshape(h, w, -1)
+
+
+def _check_variant(variant: str, resize_to: int | None, temperature: float) -> None:
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
+    if isinstance(temperature, (int, float)) and not temperature > 0:
+        raise ValueError(f"temperature must be > 0; got {temperature}")
+    if resize_to is not None and variant != "authors":
+        raise ValueError("resize_to is part of the 'authors' variant only")
+
+
+def _check_maps_inputs(query_maps: jax.Array, keypoint_desc: jax.Array,
+                       keypoint_mask: jax.Array | None) -> None:
+    _check_descriptor_map("query_maps", query_maps, 4, "(B, h, w, d)")
+    _check_rank("keypoint_desc", keypoint_desc, 3, "(m, N, d)")
+    _check_same_d("query_maps", query_maps.shape, "keypoint_desc", keypoint_desc.shape[-1],
+                  "(B, h, w, d)")
+    if keypoint_mask is not None and keypoint_mask.shape != keypoint_desc.shape[:2]:
+        raise ValueError(f"keypoint_mask must have shape (m, N) = {keypoint_desc.shape[:2]} "
+                         f"like keypoint_desc; got {keypoint_mask.shape}")
+
+
+def correspondence_maps_reference(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
+                                  variant: Variant = "softmax",
+                                  temperature: float = DEFAULT_TEMPERATURE,
+                                  keypoint_mask: ArrayLike | None = None,
+                                  resize_to: int | None = None) -> jax.Array:
+    """mvK by ``jax.vmap`` of ``pair_correspondence`` over views, then batch.
+
+    The readable definition that ``correspondence_maps`` is tested against; same arguments
+    and result.
+    """
+    query_maps, keypoint_desc = jnp.asarray(query_maps), jnp.asarray(keypoint_desc)
+    mask = None if keypoint_mask is None else jnp.asarray(keypoint_mask)
+    _check_maps_inputs(query_maps, keypoint_desc, mask)
+    pair = functools.partial(pair_correspondence, variant=variant, temperature=temperature,
+                             resize_to=resize_to)
+    over_views = jax.vmap(pair, in_axes=(None, 0))              # -> (m, h, w, N)
+    maps = jax.vmap(over_views, in_axes=(0, None))(query_maps, keypoint_desc)
+    b, m, h, w, n = maps.shape
+    maps = jnp.transpose(maps, (0, 2, 3, 1, 4))                 # (B, h, w, m, N)
+    if mask is not None:
+        maps = jnp.where(mask, maps, 0.0)
+    return maps.reshape(b, h, w, m * n)
+
+
+# --------------------------------------------------------------------------- fast path
+
+
+def correspondence_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
+                        variant: Variant = "softmax",
+                        temperature: float = DEFAULT_TEMPERATURE,
+                        keypoint_mask: ArrayLike | None = None,
+                        resize_to: int | None = None) -> jax.Array:
+    """Multi-view keypoint correspondence maps mvK (the optimised path; jit it).
+
+    One GEMM of the (B*h*w, d) query matrix against the (d, m*N) stacked keypoint matrix,
+    then relu and a softmax over the spatial axis, all in the output's NHWC layout so XLA
+    fuses the elementwise work into the reductions. Equal to
+    ``correspondence_maps_reference`` to float32 rounding.
+
+    Args:
+      query_maps: (B, h, w, d) unit-norm query descriptor maps (NHWC).
+      keypoint_desc: (m, N, d) unit-norm template keypoint descriptors.
+      variant: ``"softmax"`` (paper) or ``"authors"`` (code).
+      temperature: softmax temperature (``"softmax"`` only).
+      keypoint_mask: (m, N) bool, False for invisible template keypoints (zero maps); None =
+        all visible.
+      resize_to: ``"authors"`` only: bilinear resize of the query maps to this square size.
+
+    Returns:
+      (B, h, w, m*N) maps, channel ``view * N + k``.
+
+    Example:
+      >>> q = jnp.ones((2, 7, 7, 16)) / 4.0
+      >>> kd = jnp.ones((3, 5, 16)) / 4.0
+      >>> jax.jit(correspondence_maps)(q, kd).shape
+      (2, 7, 7, 15)
+    """
+    query_maps, keypoint_desc = jnp.asarray(query_maps), jnp.asarray(keypoint_desc)
+    mask = None if keypoint_mask is None else jnp.asarray(keypoint_mask)
+    _check_maps_inputs(query_maps, keypoint_desc, mask)
+    _check_variant(variant, resize_to, temperature)
+    if variant == "authors":
+        query_maps = _resize(query_maps, resize_to)
+    b, h, w, d = query_maps.shape
+    stacked = keypoint_desc.reshape(-1, d)                      # (m*N, d), row view*N + k
+    scores = jnp.dot(query_maps.reshape(b * h * w, d), stacked.T)
+    scores = jax.nn.relu(scores).reshape(b, h * w, -1)
+    if variant == "softmax":
+        logits = scores / temperature
+        e = jnp.exp(logits - jnp.max(logits, axis=1, keepdims=True))
+        maps = e / jnp.sum(e, axis=1, keepdims=True)
+    else:
+        maps = 10.0 * scores / jnp.sum(jnp.exp(scores), axis=1, keepdims=True)
+    if mask is not None:
+        maps = jnp.where(mask.reshape(-1), maps, 0.0)
+    return maps.reshape(b, h, w, -1)

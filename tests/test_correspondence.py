@@ -1,0 +1,229 @@
+"""Tests for mvkp_jax.correspondence against NumPy references and hand-built cases."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mvkp_jax import correspondence as corr
+
+RNG = np.random.default_rng(0)
+
+
+def unit(x: np.ndarray) -> np.ndarray:
+    return (x / np.linalg.norm(x, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def random_inputs(b=2, h=6, w=5, d=16, m=3, n=4, seed=0):
+    rng = np.random.default_rng(seed)
+    return unit(rng.standard_normal((b, h, w, d))), unit(rng.standard_normal((m, n, d)))
+
+
+def numpy_maps(q, kd, *, variant="softmax", temperature=corr.DEFAULT_TEMPERATURE, mask=None):
+    """Independent float64 NumPy mvK with an explicit loop over batch, views, keypoints."""
+    b, h, w, _ = q.shape
+    m, n, _ = kd.shape
+    out = np.zeros((b, h, w, m * n))
+    for bi in range(b):
+        for v in range(m):
+            for k in range(n):
+                s = np.maximum(q[bi].astype(np.float64) @ kd[v, k].astype(np.float64), 0.0)
+                if variant == "softmax":
+                    e = np.exp((s - s.max()) / temperature)
+                    c = e / e.sum()
+                else:
+                    c = 10.0 * s / np.exp(s).sum()
+                if mask is not None and not mask[v, k]:
+                    c = np.zeros_like(c)
+                out[bi, :, :, v * n + k] = c
+    return out
+
+
+def numpy_bilinear(desc_map, xy, stride):
+    h, w, _ = desc_map.shape
+    out = []
+    for x, y in xy:
+        u = min(max(x / stride - 0.5, 0.0), w - 1.0)
+        v = min(max(y / stride - 0.5, 0.0), h - 1.0)
+        j0, i0 = int(np.floor(u)), int(np.floor(v))
+        j1, i1 = min(j0 + 1, w - 1), min(i0 + 1, h - 1)
+        a, c = u - j0, v - i0
+        val = ((1 - a) * (1 - c) * desc_map[i0, j0] + a * (1 - c) * desc_map[i0, j1]
+               + (1 - a) * c * desc_map[i1, j0] + a * c * desc_map[i1, j1])
+        out.append(val / np.linalg.norm(val))
+    return np.array(out)
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+def test_bilinear_matches_numpy_on_random_points():
+    dmap = unit(RNG.standard_normal((7, 9, 8)))
+    xy = RNG.uniform(-3, 40, size=(25, 2)).astype(np.float32)   # includes out-of-grid points
+    got = jax.jit(corr.sample_descriptors, static_argnums=2)(dmap, xy, 4)
+    np.testing.assert_allclose(got, numpy_bilinear(dmap, xy, 4), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-6)
+
+
+def test_bilinear_at_cell_centres_is_exact():
+    dmap = unit(RNG.standard_normal((5, 6, 8)))
+    i, j = np.meshgrid(np.arange(5), np.arange(6), indexing="ij")
+    # Cell (i, j) of a stride-4 map is centred at pixel 4 * (j + 0.5), 4 * (i + 0.5).
+    xy = np.stack([4 * (j.ravel() + 0.5), 4 * (i.ravel() + 0.5)], -1)
+    got = corr.sample_descriptors(dmap, xy, 4)
+    np.testing.assert_allclose(got, dmap.reshape(-1, 8), atol=1e-6)
+    # Half way between two horizontal neighbours: their normalised mean.
+    mid = corr.sample_descriptors(dmap, np.array([[4 * 1.0 + 4, 4 * 0.5]]), 4)[0]
+    np.testing.assert_allclose(mid, unit(dmap[0, 1] + dmap[0, 2]), atol=1e-6)
+
+
+def test_nearest_uses_containing_cell():
+    dmap = unit(RNG.standard_normal((4, 4, 8)))
+    xy = np.array([[0.2, 0.2], [7.9, 4.0], [8.0, 15.99], [100.0, -5.0]], np.float32)
+    got = corr.sample_descriptors(dmap, xy, 4, mode="nearest")
+    expect = dmap[[0, 1, 3, 0], [0, 1, 2, 3]]
+    np.testing.assert_allclose(got, expect, atol=1e-6)
+
+
+def test_template_descriptors_vmap_equals_loop():
+    maps = unit(RNG.standard_normal((3, 6, 6, 8)))
+    kps = RNG.uniform(0, 24, size=(3, 5, 2)).astype(np.float32)
+    got = corr.template_keypoint_descriptors(maps, kps, 4)
+    assert got.shape == (3, 5, 8)
+    for v in range(3):
+        np.testing.assert_allclose(got[v], numpy_bilinear(maps[v], kps[v], 4), atol=1e-5)
+
+
+# --------------------------------------------------------------------------- maps
+
+
+@pytest.mark.parametrize("variant", ["softmax", "authors"])
+def test_fast_equals_reference_loop_and_numpy(variant):
+    q, kd = random_inputs()
+    mask = RNG.random((3, 4)) > 0.3
+    fast = jax.jit(corr.correspondence_maps, static_argnames=("variant", "temperature"))
+    ref = jax.jit(corr.correspondence_maps_reference,
+                  static_argnames=("variant", "temperature"))
+    got = fast(q, kd, variant=variant, temperature=0.1, keypoint_mask=mask)
+    want = ref(q, kd, variant=variant, temperature=0.1, keypoint_mask=mask)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_allclose(got, numpy_maps(q, kd, variant=variant, temperature=0.1,
+                                               mask=mask), atol=1e-6)
+    # Python loop over batch and views of the single-pair function: channel view * N + k.
+    for b in range(q.shape[0]):
+        for v in range(kd.shape[0]):
+            pair = corr.pair_correspondence(q[b], kd[v], variant=variant, temperature=0.1)
+            pair = np.where(mask[v], pair, 0.0)
+            np.testing.assert_allclose(got[b, :, :, v * 4:(v + 1) * 4], pair, atol=1e-6)
+
+
+def test_softmax_maps_sum_to_one_and_masked_are_zero():
+    q, kd = random_inputs()
+    mask = np.ones((3, 4), bool)
+    mask[1, 2] = mask[2, 0] = False
+    maps = np.asarray(corr.correspondence_maps(q, kd, keypoint_mask=mask))
+    sums = maps.sum(axis=(1, 2)).reshape(2, 3, 4)
+    np.testing.assert_allclose(sums[:, mask], 1.0, atol=1e-5)
+    assert np.all(maps[..., 1 * 4 + 2] == 0) and np.all(maps[..., 2 * 4 + 0] == 0)
+
+
+def test_true_match_peaks_at_known_cell():
+    q, kd = random_inputs(b=2, h=8, w=8, d=32, m=3, n=4, seed=1)
+    cells = [(1, 6), (5, 2), (7, 7), (0, 3)]
+    for b in range(2):
+        for v in range(3):
+            for k, (i, j) in enumerate(cells):
+                q[b, (i + v + b) % 8, j] = kd[v, k]
+    maps = np.asarray(corr.correspondence_maps(q, kd))
+    for b in range(2):
+        for v in range(3):
+            for k, (i, j) in enumerate(cells):
+                c = maps[b, :, :, v * 4 + k]
+                assert np.unravel_index(c.argmax(), c.shape) == ((i + v + b) % 8, j)
+                assert c.max() > 0.5   # default temperature concentrates a perfect match
+
+
+def test_resize_variant_matches_downsampled_numpy():
+    q, kd = random_inputs(b=1, h=8, w=8, d=16)
+    got = corr.correspondence_maps(q, kd, variant="authors", resize_to=4)
+    assert got.shape == (1, 4, 4, 12)
+    # Half-pixel bilinear 8 -> 4 without antialiasing averages each 2x2 block.
+    small = q.reshape(1, 4, 2, 4, 2, 16).mean(axis=(2, 4))
+    np.testing.assert_allclose(got, numpy_maps(small, kd, variant="authors"), atol=1e-6)
+
+
+@pytest.mark.parametrize("temperature", [1e-4, 1e-2, 1.0, 1e4])
+def test_extreme_temperatures_finite(temperature):
+    q, kd = random_inputs()
+    maps = np.asarray(corr.correspondence_maps(q, kd, temperature=temperature))
+    assert np.all(np.isfinite(maps))
+    np.testing.assert_allclose(maps.sum(axis=(1, 2)), 1.0, atol=1e-5)
+    if temperature == 1e4:   # nearly uniform over the 30 cells
+        np.testing.assert_allclose(maps, 1.0 / 30, rtol=1e-3)
+
+
+def test_gradients_finite():
+    q, kd = random_inputs()
+    mask = np.ones((3, 4), bool)
+    mask[0, 0] = False
+
+    def loss(q, kd):
+        maps = corr.correspondence_maps(q, kd, keypoint_mask=mask, temperature=1e-3)
+        return jnp.sum(maps * jnp.arange(maps.shape[-1]))
+
+    gq, gk = jax.grad(loss, argnums=(0, 1))(q, kd)
+    assert np.all(np.isfinite(gq)) and np.all(np.isfinite(gk))
+    assert np.abs(gk).sum() > 0
+    np.testing.assert_array_equal(gk[0, 0], 0.0)    # masked keypoint gets no gradient
+
+
+def test_no_retrace_for_same_shapes():
+    q, kd = random_inputs()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def fn(q, kd):
+        return corr.correspondence_maps(q, kd)
+
+    for seed in range(3):
+        q2, kd2 = random_inputs(seed=seed)
+        fn(q2, kd2).block_until_ready()
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("q_shape,kd_shape,mask_shape,match", [
+    ((6, 5, 16), (3, 4, 16), None, r"query_maps must have shape \(B, h, w, d\)"),
+    ((2, 6, 5, 16), (4, 16), None, r"keypoint_desc must have shape \(m, N, d\)"),
+    ((2, 6, 5, 16), (3, 4, 8), None, r"d=16 but keypoint_desc has d=8"),
+    ((2, 16, 6, 6), (3, 4, 16), None, r"looks like NCHW"),
+    ((2, 6, 5, 3), (3, 4, 3), None, r"looks like an RGB image"),
+    ((2, 6, 5, 16), (3, 4, 16), (4, 3), r"keypoint_mask must have shape \(m, N\)"),
+])
+def test_shape_errors_are_informative(q_shape, kd_shape, mask_shape, match):
+    mask = None if mask_shape is None else np.ones(mask_shape, bool)
+    with pytest.raises(ValueError, match=match):
+        jax.jit(corr.correspondence_maps)(np.zeros(q_shape, np.float32),
+                                          np.zeros(kd_shape, np.float32), keypoint_mask=mask)
+
+
+def test_other_argument_errors():
+    q, kd = random_inputs()
+    with pytest.raises(ValueError, match="variant must be one of"):
+        corr.correspondence_maps(q, kd, variant="cosine")
+    with pytest.raises(ValueError, match="temperature must be > 0"):
+        corr.correspondence_maps(q, kd, temperature=0.0)
+    with pytest.raises(ValueError, match="keypoints_xy must have shape"):
+        corr.sample_descriptors(q[0], np.zeros((4, 3)), 4)
+    with pytest.raises(ValueError, match=r"template_keypoints must have shape \(m=3"):
+        corr.template_keypoint_descriptors(q[:1].repeat(3, 0), np.zeros((2, 4, 2)), 4)
+
+
+def test_check_finite_names_argument():
+    corr.check_finite("query_maps", np.ones((2, 2)))
+    bad = np.ones((2, 3))
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="query_maps contains 1 NaN"):
+        corr.check_finite("query_maps", bad)
