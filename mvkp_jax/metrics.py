@@ -10,7 +10,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-from typing import Hashable, Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -287,6 +287,8 @@ def average_viewpoint_precision(
       ``ap``, ``avp`` (floats), ``num_views``, ``num_positives`` (non-difficult boxes) and
       ``num_detections`` (ints).
     """
+    if not 0.0 < iou_threshold <= 1.0:
+        raise ValueError(f"iou_threshold must lie in (0, 1]; got {iou_threshold}")
     positives = sum(not g.difficult for g in ground_truth)
     if positives == 0:
         raise ValueError("ground_truth has no non-difficult boxes; recall is undefined")

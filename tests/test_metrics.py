@@ -291,6 +291,10 @@ def test_voc_plus_one_box_convention():
     dets = [Detection("a", (0.0, 0.0, 9.0, 4.0), 1.0, 0.0)]
     assert metrics.average_viewpoint_precision(dets, gts, 4)["ap"] == pytest.approx(1.0)
     assert metrics.average_viewpoint_precision(dets, gts, 4, voc_plus_one=False)["ap"] == 0.0
+    loose = metrics.average_viewpoint_precision(dets, gts, 4, 0.44, voc_plus_one=False)
+    assert loose["ap"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="iou_threshold"):
+        metrics.average_viewpoint_precision(dets, gts, 4, iou_threshold=50.0)
 
 
 def test_detection_validation_names_the_field():
