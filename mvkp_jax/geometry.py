@@ -102,6 +102,7 @@ def angles_from_rotation(rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray, n
     t = np.where(degenerate, np.arctan2(r[..., 1, 0], r[..., 0, 0]), t)
     elevation = 90.0 - np.rad2deg(beta)
     azimuth = np.mod(-np.rad2deg(c), 360.0)
+    azimuth = np.where(azimuth >= 360.0, 0.0, azimuth)  # np.mod(-tiny, 360) rounds to 360
     tilt = wrap_degrees(np.rad2deg(t))
     return azimuth, elevation, tilt
 
@@ -210,7 +211,9 @@ class AngleBins:
         if self.circular:
             a = np.mod(a - self.low, 360.0)
         else:
-            a = wrap_degrees(a) - self.low
+            # Wrap into the 360-degree window centred on the binned range, then clip.
+            centre = (self.low + self.high) / 2.0
+            a = np.mod(a - centre + 180.0, 360.0) - 180.0 + centre - self.low
         idx = np.floor(a / self.width).astype(np.int64)
         return np.clip(idx, 0, self.num_bins - 1)
 

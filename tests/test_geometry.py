@@ -150,7 +150,6 @@ def test_rotation_is_orthonormal_and_batched():
     np.testing.assert_allclose(np.linalg.det(rot), 1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="geometry bug: azimuth 360.0 returned (fix in report)")
 def test_angles_from_rotation_azimuth_stays_below_360():
     # a = 360 gives sin(-2 pi) = +2.4e-16, so -c is a tiny negative and np.mod rounds it to 360.
     azimuth, _, _ = geometry.angles_from_rotation(geometry.rotation_matrix(360.0, 10.0, 0.0))
@@ -214,7 +213,6 @@ def test_azimuth_near_360_lands_in_the_last_bin(counts):
     np.testing.assert_array_equal(az.encode([359.9, -0.1, 0.0, 360.0]), [359, 359, 0, 0])
 
 
-@pytest.mark.xfail(strict=True, reason="geometry bug: linear bins wrap to (-180, 180] (see report)")
 def test_linear_bins_outside_the_wrap_window():
     # 250 lies inside [100, 300) but wrap_degrees sends it to -110, clipped into bin 0;
     # on [-180, 180) the angle -180 wraps to +180 and lands in the last bin instead of bin 0.
