@@ -185,10 +185,23 @@ class Renderer:
 
     def close(self) -> None:
         """Release the GL context (idempotent)."""
-        if self._gl is not None:
+        if self._gl is None:
+            return
+        platform = self._gl._platform
+        if type(platform).__name__ == "EGLPlatform":
+            # pyrender's delete() also calls eglTerminate on the process-wide EGL display,
+            # which kills every other Renderer's context: destroy only this one.
+            from OpenGL import EGL
+
+            platform.make_current()
+            self._gl._renderer.delete()
+            EGL.eglMakeCurrent(platform._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE,
+                               EGL.EGL_NO_CONTEXT)
+            EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
+        else:
             self._gl.delete()
-            self._gl = None
-            self._cache.clear()
+        self._gl = None
+        self._cache.clear()
 
     def __enter__(self) -> "Renderer":
         return self
