@@ -96,25 +96,54 @@ def _mat73_header() -> bytes:
     return text.ljust(116, b" ") + b"\x00" * 8 + b"\x00\x02" + b"IM"
 
 
-def _mat73_double(parent: h5py.Group, name: str, value: np.ndarray) -> h5py.Dataset:
-    ds = parent.create_dataset(name, data=np.asarray(value, dtype=np.float64).T)
+def _mat73_node(parent: h5py.Group, refs: h5py.Group, name: str, value: Any) -> None:
+    """Write ``value`` as MATLAB v7.3 does: axes reversed, MATLAB_class attributes."""
+    if isinstance(value, dict):  # scalar struct: a group of fields
+        group = parent.create_group(name)
+        group.attrs["MATLAB_class"] = np.bytes_("struct")
+        for key, item in value.items():
+            _mat73_node(group, refs, key, item)
+        return
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        group = parent.create_group(name)  # 1xK struct array: fields of references
+        group.attrs["MATLAB_class"] = np.bytes_("struct")
+        for key in value[0]:
+            targets = []
+            for v in value:
+                _mat73_node(refs, refs, f"r{len(refs)}", v[key])
+                targets.append(refs[f"r{len(refs) - 1}"].ref)
+            group.create_dataset(key, data=np.array(targets, dtype=h5py.ref_dtype)
+                                 .reshape(len(value), 1))
+        return
+    if isinstance(value, list):  # cell array
+        targets = []
+        for v in value:
+            _mat73_node(refs, refs, f"r{len(refs)}", v)
+            targets.append(refs[f"r{len(refs) - 1}"].ref)
+        ds = parent.create_dataset(name, data=np.array(targets, dtype=h5py.ref_dtype)
+                                   .reshape(len(value), 1))
+        ds.attrs["MATLAB_class"] = np.bytes_("cell")
+        return
+    if isinstance(value, str):
+        ds = parent.create_dataset(name, data=np.array([[ord(c)] for c in value], np.uint16))
+        ds.attrs["MATLAB_class"] = np.bytes_("char")
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 0:  # MATLAB stores [] as its dimensions, flagged empty
+        ds = parent.create_dataset(name, data=np.zeros(2, np.uint64))
+        ds.attrs["MATLAB_empty"] = np.uint8(1)
+    else:
+        ds = parent.create_dataset(name, data=np.atleast_2d(arr).T)
     ds.attrs["MATLAB_class"] = np.bytes_("double")
-    return ds
 
 
-def write_mat73_struct_array(path: Path, name: str,
-                             elements: Sequence[Mapping[str, np.ndarray]]) -> None:
-    """A MATLAB v7.3 (HDF5) file holding the 1xK numeric-field struct array ``name``."""
+def write_mat73(path: Path, variables: Mapping[str, Any]) -> None:
+    """A MATLAB v7.3 (HDF5) file: dict -> struct, list of dicts -> struct array, list ->
+    cell array, str -> char, arrays -> double."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fields = list(elements[0])
     with h5py.File(path, "w", userblock_size=512) as f:
         refs = f.create_group("#refs#")
-        group = f.create_group(name)
-        group.attrs["MATLAB_class"] = np.bytes_("struct")
-        for field in fields:
-            targets = [_mat73_double(refs, f"{field}_{k}", e[field]).ref
-                       for k, e in enumerate(elements)]
-            group.create_dataset(field, data=np.array(targets, dtype=h5py.ref_dtype)
-                                 .reshape(len(elements), 1))
+        for name, value in variables.items():
+            _mat73_node(f, refs, name, value)
     with open(path, "r+b") as f:
         f.write(_mat73_header())

@@ -197,6 +197,34 @@ def test_make_source_names_valid_sources(p3d):
 
 # ---------------------------------------------------------------- errors naming file/field
 
+def _same_tree(a, b):
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b)
+        return all(_same_tree(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b)
+        return all(_same_tree(x, y) for x, y in zip(a, b))
+    if isinstance(a, str):
+        return a == b
+    np.testing.assert_array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    return True
+
+
+def test_v5_and_v73_files_read_into_the_same_tree(tmp_path):
+    rng = np.random.default_rng(3)
+    record = {"filename": "2008_000002.jpg", "imgsize": np.array([[64.0, 48.0, 3.0]]),
+              "empty": np.zeros((0, 0)), "names": ["leg", "seat_upper_left"],
+              "viewpoint": {"azimuth": 30.0, "theta": -4.0}, "mesh": rng.normal(size=(4, 3))}
+    v5 = dict(record, names=np.array(record["names"], dtype=object))
+    scipy.io.savemat(tmp_path / "a.mat", {"record": v5})
+    fx.write_mat73(tmp_path / "b.mat", {"record": record})
+    a, b = (load_mat(tmp_path / f).struct("record") for f in ("a.mat", "b.mat"))
+    assert _same_tree(a.fields, b.fields)
+    assert b.string("filename") == "2008_000002.jpg" and b.is_empty("empty")
+    assert b.get("names") == ["leg", "seat_upper_left"]
+    assert b.array("mesh").shape == (4, 3) and b.struct("viewpoint").scalar("theta") == -4.0
+
+
 def test_truncated_mat_file_error_names_file(tmp_path):
     path = tmp_path / "Annotations/chair_pascal/x.mat"
     fx.write_record(path, "x.jpg", HW, [fx.pascal_object("chair", EASY_BOX, view=FINE)])
@@ -267,7 +295,7 @@ def test_objectnet3d_cad_v5_and_v73(tmp_path, version):
         path.parent.mkdir(parents=True)
         scipy.io.savemat(path, {"chair": fx.struct_array(models, ("vertices", "faces"))})
     else:
-        fx.write_mat73_struct_array(path, "chair", models)
+        fx.write_mat73(path, {"chair": models})
         with pytest.raises(NotImplementedError):  # as with MATLAB's own v7.3 files
             scipy.io.loadmat(path)
     loaded = objectnet3d.load_objectnet3d_cad(tmp_path, "chair")
@@ -280,7 +308,7 @@ def test_objectnet3d_cad_v5_and_v73(tmp_path, version):
 def test_objectnet3d_cad_bad_faces_names_field(tmp_path):
     models = _cad_models(np.random.default_rng(1))
     models[1]["faces"][0, 0] = 0  # a 0-based index in a 1-based file
-    fx.write_mat73_struct_array(tmp_path / "CAD/mat/chair.mat", "chair", models)
+    fx.write_mat73(tmp_path / "CAD/mat/chair.mat", {"chair": models})
     with pytest.raises(MatFormatError, match=r"chair\.mat: field 'chair\(2\)\.faces'"):
         objectnet3d.load_objectnet3d_cad(tmp_path, "chair")
 
@@ -371,6 +399,16 @@ def test_avp_from_detections_file(p3d, tmp_path):
     for n in (4, 8):
         assert res[n] == metrics.average_viewpoint_precision(dets, gt, n, voc_plus_one=False)
     assert res[4]["num_positives"] == 3
+
+
+def test_detections_command_line(p3d, tmp_path, capsys):
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps([{"image_id": "2008_000002", "box": [4, 5, 40, 30],
+                                 "score": 1.0, "azimuth": 10.0}]))
+    detections.main([str(path), str(p3d), "chair", "--views", "4", "8"])
+    out = json.loads(capsys.readouterr().out)
+    # 10 vs ground truth 30 degrees: same bin [-45, 45) at n = 4, bins 0 vs 1 at n = 8.
+    assert out["avp4"]["ap"] == 1.0 and out["avp4"]["avp"] == 1.0 and out["avp8"]["avp"] == 0.0
 
 
 def test_detections_file_errors_name_entry(tmp_path):

@@ -123,3 +123,24 @@ def evaluate_detections(detections_path: str | os.PathLike, root: str | os.PathL
     gt = ground_truth(objects, protocol)
     return {int(n): metrics.average_viewpoint_precision(dets, gt, int(n), voc_plus_one=False)
             for n in num_views}
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m mvkp_jax.data.detections DETS ROOT CATEGORY [--views 4 8 16 24]``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("detections", help="detections .json or .csv")
+    parser.add_argument("root", help="Pascal3D+ release 1.1 root")
+    parser.add_argument("category", help="chair, sofa or table")
+    parser.add_argument("--views", type=int, nargs="+", default=[4, 8, 16, 24])
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="easy")
+    parser.add_argument("--box_format", choices=BOX_FORMATS, default=None)
+    args = parser.parse_args(argv)
+    result = evaluate_detections(args.detections, args.root, args.category, args.views,
+                                 protocol=args.protocol, box_format=args.box_format)
+    print(json.dumps({f"avp{n}": r for n, r in result.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -49,16 +49,21 @@ def _h5_char(data: np.ndarray) -> str:
     return "".join(chr(c) for c in np.asarray(data).ravel() if c)
 
 
+def _matlab_class(obj: h5py.Dataset | h5py.Group) -> str:
+    cls = obj.attrs.get("MATLAB_class", b"")
+    return cls.decode() if isinstance(cls, bytes) else str(cls)
+
+
 def _plain_h5(obj: h5py.Dataset | h5py.Group, file: h5py.File) -> Any:
     """One HDF5 node of a MATLAB v7.3 file -> the plain tree (h5py axes are MATLAB's reversed)."""
-    cls = obj.attrs.get("MATLAB_class", b"")
-    cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+    cls = _matlab_class(obj)
     if isinstance(obj, h5py.Group):
         fields = [k for k in obj.keys() if not k.startswith("#")]
         refs = {k: obj[k] for k in fields}
-        if refs and all(
-            isinstance(d, h5py.Dataset) and d.dtype == h5py.ref_dtype for d in refs.values()
-        ):
+        # Fields of a struct array are reference datasets without a MATLAB class; a
+        # reference dataset classed "cell" is a cell-array field of a scalar struct.
+        if refs and all(isinstance(d, h5py.Dataset) and d.dtype == h5py.ref_dtype
+                        and _matlab_class(d) != "cell" for d in refs.values()):
             # A struct array: each field holds one reference per element.
             n = next(iter(refs.values())).size
             # MATLAB's column-major linear order is h5py's row-major order (axes reversed).
@@ -88,8 +93,9 @@ def load_mat(path: str | os.PathLike, *, squeeze: bool = True) -> "MatStruct":
 
     Args:
       path: the file.
-      squeeze: drop singleton axes of v5 arrays (scipy's ``squeeze_me``). Pass False where
-        axis positions matter; MATLAB itself drops trailing singleton axes beyond the 2nd.
+      squeeze: drop singleton axes of numeric arrays (scipy's ``squeeze_me``). Pass False
+        where axis positions matter; MATLAB itself drops trailing singleton axes beyond
+        the 2nd.
 
     Raises:
       MatFormatError: naming the file when it is missing, truncated or not a .mat file.

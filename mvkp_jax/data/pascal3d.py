@@ -218,6 +218,10 @@ def load_pascal3d(root: str | os.PathLike, category: str, split: str, *,
         out += _load_database(root, cls, category, database, ids, keep_without_pose)
     if split == "pascal_val_easy":
         out = [o for o in out if is_easy(o)]
+    never = [n for i, n in enumerate(schema_names(category))
+             if out and not any(o.keypoint_visible[i] for o in out)]
+    if never:  # e.g. the sofa schema's arm points, which Pascal3D+ does not annotate
+        log.warning("Pascal3D+ %s/%s: schema keypoints never visible: %s", cls, split, never)
     return out
 
 
