@@ -81,6 +81,7 @@ def test_pascal3d_splits_select_exactly_the_protocol_objects(p3d):
     assert sorted(o.object_index for o in with_poseless if not o.has_pose) == [2, 3]
     easy = pascal3d.load_pascal3d(p3d, "chair", "pascal_val_easy")
     assert _ids(easy) == [("2008_000002", 0)]
+    assert _ids(pascal3d.load_pascal3d(p3d, "chair", "test")) == _ids(easy)
     assert len(pascal3d.load_pascal3d(p3d, "chair", "val")) == 5
 
 
@@ -148,7 +149,9 @@ def test_pascal3d_bed_and_unknown_split_are_rejected(p3d):
     with pytest.raises(ValueError, match="bed"):
         pascal3d.load_pascal3d(p3d, "bed", "train")
     with pytest.raises(ValueError, match="pascal_val_easy"):
-        pascal3d.load_pascal3d(p3d, "chair", "test")
+        pascal3d.load_pascal3d(p3d, "chair", "testing")
+    with pytest.raises(FileNotFoundError, match="not a Pascal3D"):
+        pascal3d.load_pascal3d(p3d / "Images", "chair", "train")
 
 
 def test_real_batch_passes_validate_batch(p3d):

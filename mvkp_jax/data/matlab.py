@@ -149,8 +149,9 @@ class MatStruct:
     def is_empty(self, name: str) -> bool:
         """True when the field is absent or an empty MATLAB array ``[]``."""
         value = self.fields.get(name)
-        return value is None or (isinstance(value, (np.ndarray, list, str)) and len(
-            np.atleast_1d(value) if isinstance(value, np.ndarray) else value) == 0)
+        if isinstance(value, np.ndarray):
+            return value.size == 0
+        return value is None or (isinstance(value, (list, str)) and len(value) == 0)
 
     def struct(self, name: str) -> "MatStruct":
         """Field ``name`` as a scalar struct (a 1x1 struct array is accepted)."""

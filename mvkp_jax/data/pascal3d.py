@@ -41,7 +41,7 @@ PASCAL3D_CLASS = {"chair": "chair", "sofa": "sofa", "table": "diningtable"}
 VISIBLE_STATUS = 1
 VOC_MAIN = Path("PASCAL/VOCdevkit/VOC2012/ImageSets/Main")
 SPLITS = ("train", "val", "imagenet_train", "imagenet_val", "pascal_train", "pascal_val",
-          "pascal_val_easy")
+          "pascal_val_easy", "test")
 _VIEW_FIELDS = ("azimuth", "elevation", "theta", "distance", "azimuth_coarse",
                 "elevation_coarse")
 
@@ -199,10 +199,11 @@ def load_pascal3d(root: str | os.PathLike, category: str, split: str, *,
     Splits: ``imagenet_{train,val}``, ``pascal_{train,val}`` (VOC12 lists), ``train`` =
     imagenet_train + pascal_train, ``val`` = imagenet_val + pascal_val, and
     ``pascal_val_easy`` = the pose test protocol (VOC12 val, objects neither occluded,
-    truncated nor difficult).
+    truncated nor difficult). Pascal3D+ has no test set: ``test`` is ``pascal_val_easy``.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown Pascal3D+ split {split!r}; expected one of {SPLITS}")
+    split = "pascal_val_easy" if split == "test" else split
     root, cls = Path(root), pascal3d_class(category)
     if not (root / "Annotations").is_dir():
         raise FileNotFoundError(f"{root}: not a Pascal3D+ root (no Annotations/ folder)")
