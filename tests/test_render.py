@@ -1,6 +1,7 @@
 """Tests for mvkp_jax.render: camera parity with geometry, exact depth, tilt sign, visibility."""
 
 import numpy as np
+import pyrender
 import pytest
 import trimesh
 
@@ -220,3 +221,20 @@ def test_default_focal_keeps_a_unit_diagonal_object_in_frame(renderer):
     span = cols.max() - cols.min() + 1
     assert 0.85 * SIZE <= span <= 0.92 * SIZE
     assert not mask[0].any() and not mask[-1].any() and not mask[:, 0].any()
+
+
+def test_lights_and_background(renderer):
+    mesh, _ = chair_like()
+    default = renderer.render(mesh, 40.0, 20.0, 0.0)
+    red = renderer.render(mesh, 40.0, 20.0, 0.0, bg_color=(1.0, 0.0, 0.0))
+    np.testing.assert_array_equal(red.mask, default.mask)
+    assert (red.color[~red.mask] == [255, 0, 0]).all()
+    np.testing.assert_array_equal(red.color[red.mask], default.color[default.mask])
+    ambient_only = renderer.render(mesh, 40.0, 20.0, 0.0, lights=[])
+    assert ambient_only.color[ambient_only.mask].mean() < default.color[default.mask].mean()
+    side = np.eye(4)
+    side[:3, :3] = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])[:3, :3]
+    lit = renderer.render(mesh, 40.0, 20.0, 0.0, lights=[(pyrender.DirectionalLight(
+        intensity=5.0), side)])
+    assert not np.array_equal(lit.color, default.color)
+    np.testing.assert_array_equal(lit.depth, default.depth)
