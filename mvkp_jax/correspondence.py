@@ -52,6 +52,8 @@ DEFAULT_STRIDE = 4
 # higher background similarity than this field, which flattens maps, hence the lower end.
 DEFAULT_TEMPERATURE = 0.05
 _NORM_EPS = 1e-12
+_LANES = 16                  # float32 lanes of an AVX-512 vector
+_CONSTANT_SHIFT_MIN_T = 1.0 / 64
 
 
 # --------------------------------------------------------------------------- input checks
@@ -290,10 +292,12 @@ def correspondence_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
                         resize_to: int | None = None) -> jax.Array:
     """Multi-view keypoint correspondence maps mvK (the optimised path; jit it).
 
-    One GEMM of the (B*h*w, d) query matrix against the (d, m*N) stacked keypoint matrix,
-    then relu and a softmax over the spatial axis, all in the output's NHWC layout so XLA
-    fuses the elementwise work into the reductions. Equal to
-    ``correspondence_maps_reference`` to float32 rounding.
+    One GEMM of the (B*h*w, d) query matrix against the (d, m*N) stacked keypoint matrix
+    (channels zero-padded to a multiple of 16), then relu and a softmax over the spatial axis
+    in the output's NHWC layout, which XLA CPU compiles into a single fused kernel. For a
+    concrete temperature >= 1/64 the softmax subtracts the logit bound 1 / T instead of the
+    per-map max (see ``_softmax_shift``), which assumes unit-norm descriptors (scores <=
+    1 + 88 T stay finite). Equal to ``correspondence_maps_reference`` to float32 rounding.
 
     Args:
       query_maps: (B, h, w, d) unit-norm query descriptor maps (NHWC).
@@ -320,15 +324,31 @@ def correspondence_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
     if variant == "authors":
         query_maps = _resize(query_maps, resize_to)
     b, h, w, d = query_maps.shape
-    stacked = keypoint_desc.reshape(-1, d)                      # (m*N, d), row view*N + k
-    scores = jnp.dot(query_maps.reshape(b * h * w, d), stacked.T)
+    channels = keypoint_desc.shape[0] * keypoint_desc.shape[1]
+    # Zero rows pad the channel axis to a whole number of 16-float vectors: the spatial
+    # reductions then run on full SIMD lanes; the padded maps are dropped at the end.
+    stacked = jnp.pad(keypoint_desc.reshape(channels, d), ((0, -channels % _LANES), (0, 0)))
+    scores = jnp.dot(query_maps.reshape(b * h * w, d), stacked.T)   # (B*h*w, C'), row view*N+k
     scores = jax.nn.relu(scores).reshape(b, h * w, -1)
     if variant == "softmax":
         logits = scores / temperature
-        e = jnp.exp(logits - jnp.max(logits, axis=1, keepdims=True))
+        e = jnp.exp(logits - _softmax_shift(logits, temperature))
         maps = e / jnp.sum(e, axis=1, keepdims=True)
     else:
         maps = 10.0 * scores / jnp.sum(jnp.exp(scores), axis=1, keepdims=True)
+    maps = maps[..., :channels]
     if mask is not None:
         maps = jnp.where(mask.reshape(-1), maps, 0.0)
-    return maps.reshape(b, h, w, -1)
+    return maps.reshape(b, h, w, channels)
+
+
+def _softmax_shift(logits: jax.Array, temperature: float) -> jax.Array | float:
+    """What to subtract before exp: a constant when that is safe, else the per-map max.
+
+    For unit-norm descriptors the logits lie in [0, 1 / T]; with a concrete T >= 1/64,
+    exp(logit - 1 / T) lies in [e^-64, 1] (no overflow, no underflow), which saves a full
+    max-reduction pass over the (B, h*w, C) scores. Equal to the max shift up to rounding.
+    """
+    if isinstance(temperature, (int, float)) and temperature >= _CONSTANT_SHIFT_MIN_T:
+        return 1.0 / temperature
+    return jnp.max(logits, axis=1, keepdims=True)

@@ -98,24 +98,31 @@ def test_template_descriptors_vmap_equals_loop():
 # --------------------------------------------------------------------------- maps
 
 
-@pytest.mark.parametrize("variant", ["softmax", "authors"])
-def test_fast_equals_reference_loop_and_numpy(variant):
+# T = 0.1 takes the fast path's constant softmax shift, T = 0.01 (< 1/64) its max shift.
+@pytest.mark.parametrize("variant,temperature", [("softmax", 0.1), ("softmax", 0.01),
+                                                 ("authors", 0.1)])
+def test_fast_equals_reference_loop_and_numpy(variant, temperature):
     q, kd = random_inputs()
     mask = RNG.random((3, 4)) > 0.3
     fast = jax.jit(corr.correspondence_maps, static_argnames=("variant", "temperature"))
     ref = jax.jit(corr.correspondence_maps_reference,
                   static_argnames=("variant", "temperature"))
-    got = fast(q, kd, variant=variant, temperature=0.1, keypoint_mask=mask)
-    want = ref(q, kd, variant=variant, temperature=0.1, keypoint_mask=mask)
+    got = fast(q, kd, variant=variant, temperature=temperature, keypoint_mask=mask)
+    want = ref(q, kd, variant=variant, temperature=temperature, keypoint_mask=mask)
     np.testing.assert_allclose(got, want, atol=1e-6)
-    np.testing.assert_allclose(got, numpy_maps(q, kd, variant=variant, temperature=0.1,
-                                               mask=mask), atol=1e-6)
-    # Python loop over batch and views of the single-pair function: channel view * N + k.
+    # Elsewhere the dot is lowered differently; its float32 rounding (~1e-8) is amplified by
+    # 1 / T in the logits.
+    tol = 1e-6 * max(1.0, 0.1 / temperature)
+    np.testing.assert_allclose(got, numpy_maps(q, kd, variant=variant, temperature=temperature,
+                                               mask=mask), atol=tol)
+    # The vmap reference equals a Python loop over batch and views of the single-pair
+    # function, channel view * N + k.
     for b in range(q.shape[0]):
         for v in range(kd.shape[0]):
-            pair = corr.pair_correspondence(q[b], kd[v], variant=variant, temperature=0.1)
+            pair = corr.pair_correspondence(q[b], kd[v], variant=variant,
+                                            temperature=temperature)
             pair = np.where(mask[v], pair, 0.0)
-            np.testing.assert_allclose(got[b, :, :, v * 4:(v + 1) * 4], pair, atol=1e-6)
+            np.testing.assert_allclose(want[b, :, :, v * 4:(v + 1) * 4], pair, atol=tol)
 
 
 def test_softmax_maps_sum_to_one_and_masked_are_zero():

@@ -1,0 +1,165 @@
+"""Correspondence maps (mvK): jitted JAX vs NumPy vs PyTorch CPU eager, and the GEMM floor.
+
+    python -m benchmarks.correspondence [--quick]
+
+For every case (B in {1, 8} x map {28, 56} x d in {64, 128}, m = 3 views, N = 10 keypoints,
+template descriptors given) it times the public ``correspondence_maps`` under ``jax.jit``
+(compile time separately: first call of a fresh jit), the NumPy peer and the PyTorch peer (run
+in ``.venv-torch``, timing itself on the same inputs), checks all three agree to 1e-5, and
+derives the arithmetic floor = GEMM FLOPs / float32 GEMM rate measured in the same run. The
+machine is shared and noisy, so the whole measurement is repeated ``--rounds`` times and each
+implementation keeps its best median. It also records the softmax-temperature sweep that
+chose ``DEFAULT_TEMPERATURE``. Writes ``benchmarks/results/correspondence.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.harness import format_table, median_us, timed_once_us, write_results
+from benchmarks.peers.correspondence_numpy import correspondence_maps_numpy
+from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
+from mvkp_jax import correspondence as corr
+
+M_VIEWS, N_KEYPOINTS = 3, 10
+TORCH_SCRIPT = Path(__file__).resolve().parent / "peers" / "correspondence_torch.py"
+
+
+def make_inputs(b: int, size: int, d: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(B, size, size, d) query maps and (m, N, d) keypoint descriptors, unit norm."""
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((b, size, size, d)).astype(np.float32)
+    kd = rng.standard_normal((M_VIEWS, N_KEYPOINTS, d)).astype(np.float32)
+    return (q / np.linalg.norm(q, axis=-1, keepdims=True),
+            kd / np.linalg.norm(kd, axis=-1, keepdims=True))
+
+
+def reference64(q: np.ndarray, kd: np.ndarray, temperature: float) -> np.ndarray:
+    """The float64 NumPy maps every implementation is checked against (to 1e-5)."""
+    return correspondence_maps_numpy(q.astype(np.float64), kd.astype(np.float64),
+                                     temperature=temperature)
+
+
+def gemm_rate_flops(n: int = 2048, repeat: int = 10) -> float:
+    """Float32 FLOP/s of a large square JAX matmul on this machine, now."""
+    a = jnp.asarray(np.random.default_rng(1).standard_normal((n, n)), jnp.float32)
+    mm = jax.jit(jnp.matmul)
+    us = median_us(lambda: mm(a, a).block_until_ready(), warmup=2, repeat=repeat)
+    return 2.0 * n ** 3 / (us * 1e-6)
+
+
+def time_jax(q: np.ndarray, kd: np.ndarray, temperature: float, **timing: Any
+             ) -> tuple[float, float, np.ndarray]:
+    """(compile_us, steady_us, output) of a fresh ``jax.jit(correspondence_maps)``."""
+    fn = jax.jit(functools.partial(corr.correspondence_maps, temperature=temperature))
+    qj, kdj = jnp.asarray(q), jnp.asarray(kd)
+    compile_us = timed_once_us(lambda: fn(qj, kdj).block_until_ready())
+    steady = median_us(lambda: fn(qj, kdj).block_until_ready(), **timing)
+    return compile_us, steady, np.asarray(fn(qj, kdj))
+
+
+def temperature_sweep(size: int = 56, d: int = 128, smooth: float = 2.0) -> list[dict]:
+    """Peak, effective cells (exp entropy) and mass near the match of one map vs temperature.
+
+    The query is a Gaussian-smoothed random field of unit descriptors (neighbouring cells
+    similar, as in a CNN's output); the keypoint descriptor is the field at one cell plus noise.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(0)
+    field = gaussian_filter(rng.standard_normal((size, size, d)), sigma=(smooth, smooth, 0))
+    field = (field / np.linalg.norm(field, axis=-1, keepdims=True)).astype(np.float32)
+    i, j = size // 3, size // 2
+    kd = field[i, j] + 0.3 * rng.standard_normal(d).astype(np.float32) / np.sqrt(d)
+    kd = (kd / np.linalg.norm(kd)).astype(np.float32)
+    yy, xx = np.mgrid[:size, :size]
+    near = (yy - i) ** 2 + (xx - j) ** 2 <= 4
+    rows = []
+    for t in (1.0, 0.5, 0.2, 0.1, 0.07, 0.05, 0.03, 0.01):
+        c = np.asarray(corr.pair_correspondence(field, kd[None], temperature=t))[..., 0]
+        entropy = -np.sum(c * np.log(np.maximum(c, 1e-30)))
+        rows.append({"temperature": t, "peak": float(c.max()),
+                     "effective_cells": float(np.exp(entropy)),
+                     "mass_within_2_cells": float(c[near].sum()),
+                     "peak_at_match": bool(np.unravel_index(c.argmax(), c.shape) == (i, j))})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats (< 60 s)")
+    parser.add_argument("--rounds", type=int, default=None, help="repeat everything, keep best")
+    parser.add_argument("--no-torch", action="store_true")
+    args = parser.parse_args()
+    rounds = args.rounds or (1 if args.quick else 3)
+    timing = dict(warmup=3, repeat=15) if args.quick else dict(warmup=5, repeat=60)
+    threads = os.cpu_count() or 1
+    temperature = corr.DEFAULT_TEMPERATURE
+    cases = [(b, s, d) for b in (1, 8) for s in (28, 56) for d in (64, 128)]
+    inputs = [make_inputs(*c, seed=k) for k, c in enumerate(cases)]
+    use_torch = not args.no_torch and torch_python() is not None
+
+    best: dict[tuple[int, str], float] = {}
+    compile_us: dict[int, float] = {}
+    rates = []
+
+    def keep(i: int, impl: str, us: float) -> None:
+        best[i, impl] = min(us, best.get((i, impl), float("inf")))
+
+    for _ in range(rounds):
+        rates.append(gemm_rate_flops())
+        for i, (q, kd) in enumerate(inputs):
+            c_us, us, out_jax = time_jax(q, kd, temperature, **timing)
+            compile_us.setdefault(i, c_us)
+            keep(i, "jax", us)
+            keep(i, "numpy", median_us(
+                lambda: correspondence_maps_numpy(q, kd, temperature=temperature), **timing))
+            ref = reference64(q, kd, temperature)
+            np.testing.assert_allclose(out_jax, ref, atol=1e-5, err_msg=f"jax {cases[i]}")
+            np.testing.assert_allclose(correspondence_maps_numpy(q, kd, temperature=temperature),
+                                       ref, atol=1e-5, err_msg=f"numpy {cases[i]}")
+        if use_torch:
+            feeds = {}
+            for i, (q, kd) in enumerate(inputs):
+                feeds[f"q_{i}"] = np.ascontiguousarray(q.transpose(0, 3, 1, 2))
+                feeds[f"kd_{i}"] = kd
+            res = run_torch_script(TORCH_SCRIPT, feeds, dict(temperature=temperature,
+                                                             threads=threads, **timing))
+            for i, (q, kd) in enumerate(inputs):
+                keep(i, "torch", float(res[f"us_{i}"]))
+                out_t = res[f"out_{i}"].transpose(0, 2, 3, 1)
+                np.testing.assert_allclose(out_t, reference64(q, kd, temperature), atol=1e-5,
+                                           err_msg=f"torch {cases[i]}")
+
+    rate = max(rates)
+    rows = []
+    for i, (b, s, d) in enumerate(cases):
+        flops = 2.0 * b * s * s * d * M_VIEWS * N_KEYPOINTS
+        floor = flops / rate * 1e6
+        jax_us, torch_us = best[i, "jax"], best.get((i, "torch"))
+        rows.append({"case": f"B={b} {s}x{s} d={d}", "jax_us": jax_us, "torch_us": torch_us,
+                     "numpy_us": best[i, "numpy"], "floor_us": floor,
+                     "jax_over_torch": None if torch_us is None else jax_us / torch_us,
+                     "jax_over_floor": jax_us / floor, "compile_us": compile_us[i]})
+    print(format_table(rows))
+    print(f"GEMM rate {rate / 1e9:.0f} GFLOP/s (2048^2 float32 jnp.matmul), {threads} threads, "
+          f"{rounds} round(s), m={M_VIEWS} N={N_KEYPOINTS} T={temperature}")
+    sweep = temperature_sweep()
+    print(format_table(sweep))
+    path = write_results("correspondence", rows, extra={
+        "gemm_gflops": rate / 1e9, "threads": threads, "rounds": rounds,
+        "m": M_VIEWS, "N": N_KEYPOINTS, "temperature": temperature,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "temperature_sweep": sweep})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
