@@ -90,6 +90,8 @@ class Renderer:
                                            self.intrinsics.cy, znear=znear, zfar=zfar)
         self._camera = self._scene.add(camera, pose=np.eye(4))
         self._mesh_node: pyrender.Node | None = None
+        self._key_light = pyrender.Node(
+            light=pyrender.DirectionalLight(color=np.ones(3), intensity=3.0), matrix=np.eye(4))
         self._light_nodes: list[pyrender.Node] = []
         self._cache: dict[int, tuple[object, pyrender.Mesh]] = {}
         self._cache_size = mesh_cache_size
@@ -140,11 +142,17 @@ class Renderer:
         self._mesh_node = self._scene.add(pm)
 
     def _set_lights(self, lights: list[Light] | None, camera_pose: np.ndarray) -> None:
+        if lights is None and self._light_nodes == [self._key_light]:
+            self._scene.set_pose(self._key_light, camera_pose)  # cheaper than re-adding
+            return
         for node in self._light_nodes:
             self._scene.remove_node(node)
         if lights is None:  # key light from the camera, plus the scene's ambient term
-            lights = [(pyrender.DirectionalLight(color=np.ones(3), intensity=3.0), camera_pose)]
-        self._light_nodes = [self._scene.add(light, pose=pose) for light, pose in lights]
+            self._scene.add_node(self._key_light)
+            self._scene.set_pose(self._key_light, camera_pose)
+            self._light_nodes = [self._key_light]
+        else:
+            self._light_nodes = [self._scene.add(light, pose=pose) for light, pose in lights]
 
     def render(
         self,
@@ -156,7 +164,7 @@ class Renderer:
         *,
         lights: list[Light] | None = None,
         bg_color: ArrayLike = (0.0, 0.0, 0.0),
-        ambient: float | None = None,
+        ambient: float = 0.3,
     ) -> RenderOutput:
         """Render ``mesh`` (ShapeNet frame) from a viewpoint in degrees.
 
@@ -166,7 +174,7 @@ class Renderer:
           distance: camera distance from the origin.
           lights: (light, 4x4 pose) pairs replacing the default camera key light.
           bg_color: background RGB in [0, 1].
-          ambient: ambient light intensity (default 0.3).
+          ambient: ambient light intensity (grey).
         Returns:
           RenderOutput with colour, depth (camera z distance, 0 = background), mask.
         """
@@ -178,8 +186,7 @@ class Renderer:
         self._set_mesh(mesh)
         self._set_lights(lights, pose)
         self._scene.bg_color = np.append(np.asarray(bg_color, dtype=np.float64), 1.0)
-        if ambient is not None:
-            self._scene.ambient_light = np.full(3, float(ambient))
+        self._scene.ambient_light = np.full(3, float(ambient))
         color, depth = self._gl.render(self._scene)
         return RenderOutput(np.ascontiguousarray(color[..., :3]), depth, depth > 0)
 

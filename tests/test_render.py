@@ -238,3 +238,6 @@ def test_lights_and_background(renderer):
         intensity=5.0), side)])
     assert not np.array_equal(lit.color, default.color)
     np.testing.assert_array_equal(lit.depth, default.depth)
+    # Per-call settings do not leak into the next call.
+    renderer.render(mesh, 40.0, 20.0, 0.0, ambient=1.0, bg_color=(0.0, 1.0, 0.0))
+    np.testing.assert_array_equal(renderer.render(mesh, 40.0, 20.0, 0.0).color, default.color)
