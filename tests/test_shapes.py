@@ -135,7 +135,7 @@ def test_chair_keypoint_order(instances):
         assert np.allclose(feet[:, 1], k[:, 1].min())
         np.testing.assert_array_equal(np.sign(seat[:, [0, 2]]), np.sign(feet[:, [0, 2]]))
         assert seat[:, 1].min() > feet[:, 1].max() and back[:, 1].min() > seat[:, 1].max()
-        assert back[:, 0].max() <= seat[2:, 0].max() + 1e-9  # the back is at the back
+        assert back[:, 0].max() < seat[:, 0].mean()  # the back is at the back
 
 
 def test_table_keypoint_order(instances):

@@ -4,7 +4,7 @@ solid, arched, upholstered, slatted or railed backs, optional arms, cushion and 
 Working units are metres before normalisation; floor at y = 0, seat front toward +x.
 Keypoints (METHOD.md section 4): feet 0-3 (front-left, front-right, back-right,
 back-left; left = +z), seat top corners 4-7 in the same order, back top corners 8 (left)
-and 9 (right).
+and 9 (right), mid-thickness on the back's top face.
 """
 
 from __future__ import annotations
@@ -113,8 +113,11 @@ def _back(p: dict[str, Any], y0: float) -> tuple[list, np.ndarray]:
     w, d, bh, bt = p["seat_width"], p["seat_depth"], p["back_height"], p["back_thickness"]
     xb, top, col = -d / 2, p["seat_height"] + p["back_height"], p["back_color"]
     rng = np.random.default_rng(1)
-    corners = np.array([[xb, top, w / 2], [xb, top, -w / 2]])
     style = p["back_style"]
+    # The top corners sit mid-thickness on the back's top face: visible from the front
+    # and from behind alike.
+    xm = xb + (p["post_size"] if style.startswith("slats") else bt) / 2
+    corners = np.array([[xm, top, w / 2], [xm, top, -w / 2]])
     if style == "solid":
         return [parts.box([xb, y0, -w / 2], [xb + bt, top, w / 2], col, rng)], corners
     if style == "arched":

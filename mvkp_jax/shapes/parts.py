@@ -19,15 +19,15 @@ Color = Sequence[float]
 
 def _finish(mesh: trimesh.Trimesh, color: Color, flat: bool, rng: np.random.Generator | None,
             ) -> trimesh.Trimesh:
-    """Attach ``color`` (RGBA in [0, 1]) per vertex, with optional per-face shade jitter."""
+    """Attach ``color`` (RGBA in [0, 1]) per vertex, with optional per-part shade jitter."""
     if flat:
         mesh = trimesh.Trimesh(mesh.vertices[mesh.faces].reshape(-1, 3),
                                np.arange(3 * len(mesh.faces)).reshape(-1, 3), process=False)
-    rgba = np.tile(np.asarray(color, dtype=np.float64), (len(mesh.vertices), 1))
-    if rng is not None and flat:
-        # A few percent of brightness noise per face reads as grain/weave instead of plastic.
-        shade = rng.uniform(0.95, 1.05, size=len(mesh.faces)).repeat(3)[:, None]
-        rgba[:, :3] = np.clip(rgba[:, :3] * shade, 0.0, 1.0)
+    rgba = np.asarray(color, dtype=np.float64).copy()
+    if rng is not None:
+        # Pieces cut from the same material still differ a little in tone.
+        rgba[:3] = np.clip(rgba[:3] * rng.uniform(0.93, 1.07), 0.0, 1.0)
+    rgba = np.tile(rgba, (len(mesh.vertices), 1))
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=(rgba * 255).astype(np.uint8))
     return mesh
 

@@ -1,0 +1,442 @@
+"""The embedded "real-like" synthetic image set: generation, on-disk format and loader.
+
+Images are random procedural instances (``mvkp_jax.shapes``, never the template) at
+Pascal3D+-like viewpoints, with random lights, procedural or photographic backgrounds,
+truncated crops and occluders, cropped like real data (jittered object box, long side to
+``image_size``, zero pad). Keypoint visibility combines the depth buffer, occluders and
+the crop window.
+
+On-disk format (``FORMAT_VERSION`` 1) of a directory DIR::
+
+  DIR/meta.json          category, image_size, seed, num_images, num_instances,
+                         views_per_instance, per-split counts, format_version, the
+                         generation config, "complete" and each instance's parameters
+  DIR/images/000000.png  RGB crops, image_size x image_size
+  DIR/annotations.npz    one entry per image, in file order:
+      filename (B,) str, angles (B, 3) f32 degrees (geometry convention), distance (B,) f32,
+      box (B, 4) f32 crop box (x1, y1, x2, y2) in render pixels, keypoints (B, N, 2) f32
+      and dense_keypoints (B, D, 2) f32 crop pixels (centres at +0.5),
+      keypoint_visible (B, N) bool, dense_visible (B, D) bool, instance (B,) int32,
+      split (B,) str in SPLITS, occluded (B,) bool, truncated (B,) bool, category () str.
+
+Writing is resumable and crash-safe: each instance's views go to ``DIR/chunks/<id>.npz``
+(atomically) after its images; the merged ``annotations.npz`` is written LAST, through a
+temporary file and ``os.replace``, so an interrupted run never leaves an annotation file
+that loads. Re-running with the same arguments keeps finished chunks and renders the
+rest; with different arguments it raises unless ``overwrite=True`` (regenerate). The
+split is by instance: train/val/test instances are disjoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import cv2
+import numpy as np
+import pyrender
+from tqdm import tqdm
+
+from mvkp_jax import geometry, keypoints, preprocess, render
+from mvkp_jax.data import backgrounds
+from mvkp_jax.data.batch import validate_batch
+from mvkp_jax.shapes import get_family, template_instance
+from mvkp_jax.shapes.instance import ShapeInstance
+
+FORMAT_VERSION = 1
+SPLITS = ("train", "val", "test")
+ANNOTATION_KEYS = ("filename", "angles", "distance", "box", "keypoints", "keypoint_visible",
+                   "dense_keypoints", "dense_visible", "instance", "split", "occluded",
+                   "truncated", "category")
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """Distribution of the real-like scenes (all probabilities per image)."""
+
+    views_per_instance: int = 8
+    render_scale: float = 2.0  # render side = render_scale * image_size
+    distance_range: tuple[float, float] = (2.2, 5.0)
+    elevation_tail_prob: float = 0.2  # else elevation ~ U(0, 30)
+    tilt_sigma: float = 4.0
+    occluder_prob: float = 0.3
+    truncation_prob: float = 0.2
+    box_jitter: float = 0.06  # std of each box edge shift, fraction of the box size
+    # Depth-test tolerance (scene units, object diagonal 1): keypoints sit on part corners
+    # and leg ends, where 1 cm flags visible leg feet as hidden by the leg's own side.
+    visibility_tol: float = 0.03
+    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+
+
+def sample_viewpoint(rng: np.random.Generator, config: SceneConfig = SceneConfig()
+                     ) -> tuple[np.ndarray, float]:
+    """Pascal3D+-like view: angles (3,) degrees and a camera distance."""
+    if rng.random() < config.elevation_tail_prob:
+        elevation = float(np.clip(rng.normal(15.0, 20.0), -30.0, 80.0))
+    else:
+        elevation = rng.uniform(0.0, 30.0)
+    tilt = float(np.clip(rng.normal(0.0, config.tilt_sigma), -20.0, 20.0))
+    angles = np.array([rng.uniform(0.0, 360.0), elevation, tilt])
+    return angles, float(rng.uniform(*config.distance_range))
+
+
+def random_lights(rng: np.random.Generator, angles: np.ndarray) -> tuple[list, float]:
+    """A key light (and maybe a fill light) around the camera's side, and an ambient level."""
+    lights = []
+    for intensity in (rng.uniform(1.5, 4.5), rng.uniform(0.3, 1.5) if rng.random() < 0.6 else 0):
+        if intensity == 0:
+            continue
+        az = angles[0] + rng.uniform(-100.0, 100.0)
+        pose = geometry.camera_pose(az, rng.uniform(5.0, 80.0), 0.0, 1.0)
+        tint = np.clip(1.0 + rng.normal(0.0, 0.08, 3), 0.75, 1.0)
+        lights.append((pyrender.DirectionalLight(color=tint, intensity=intensity), pose))
+    return lights, float(rng.uniform(0.1, 0.5))
+
+
+def _jitter_box(rng: np.random.Generator, box: Sequence[float], config: SceneConfig
+                ) -> tuple[np.ndarray, bool]:
+    """Jitter each edge of ``box``; sometimes cut one side inward (truncation)."""
+    x1, y1, x2, y2 = box
+    size = np.array([x2 - x1, y2 - y1, x2 - x1, y2 - y1])
+    b = np.array(box) + rng.normal(0.0, config.box_jitter, 4) * size * [-1, -1, 1, 1]
+    truncated = bool(rng.random() < config.truncation_prob)
+    if truncated:
+        side = int(rng.integers(4))
+        cut = rng.uniform(0.15, 0.4) * size[side]
+        b[side] += cut if side < 2 else -cut
+    min_side = 0.3 * size[:2]
+    b[2:] = np.maximum(b[2:], b[:2] + min_side)
+    return b, truncated
+
+
+def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_size: int,
+                     rng: np.random.Generator, photos: backgrounds.PhotoPool | None = None,
+                     config: SceneConfig = SceneConfig()) -> dict[str, Any]:
+    """One real-like crop of ``instance``: image (S, S, 3) uint8 plus its annotation."""
+    schema = keypoints.get_schema(instance.category)
+    angles, distance = sample_viewpoint(rng, config)
+    lights, ambient = random_lights(rng, angles)
+    out = renderer.render(instance.mesh, *angles, distance, lights=lights, ambient=ambient)
+    dense3d, _ = keypoints.densify(schema, instance.keypoints)
+    pts = np.concatenate([instance.keypoints, dense3d])
+    pix, depth = geometry.project_points(pts, *angles, distance, renderer.intrinsics)
+    visible = keypoints.visible_by_depth(depth, pix, out.depth, tol=config.visibility_tol)
+    h, w = out.mask.shape
+    bg = backgrounds.random_background(rng, h, w, photos).astype(np.float32)
+    # A slightly soft silhouette, as a real photo's object boundary.
+    alpha = cv2.GaussianBlur(out.mask.astype(np.float32), (0, 0), 0.6)[..., None]
+    image = alpha * out.color.astype(np.float32) + (1 - alpha) * bg
+    obj_box = preprocess.box_from_mask(out.mask)
+    col = np.clip(np.floor(pix[:, 0]).astype(int), 0, w - 1)
+    row = np.clip(np.floor(pix[:, 1]).astype(int), 0, h - 1)
+    occluded = bool(rng.random() < config.occluder_prob)
+    if occluded:
+        occ, fill = backgrounds.random_occluder(rng, obj_box, h, w, photos)
+        image[occ] = fill[occ]
+        visible &= ~occ[row, col]
+    box, truncated = _jitter_box(rng, obj_box, config)
+    visible &= ((pix[:, 0] >= box[0]) & (pix[:, 0] < box[2]) & (pix[:, 1] >= box[1])
+                & (pix[:, 1] < box[3]))
+    if rng.random() < 0.3:
+        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.3, 1.2))
+    image += rng.normal(0.0, rng.uniform(0.0, 6.0), image.shape).astype(np.float32)
+    crop, kp, _ = preprocess.crop_and_resize(np.clip(image, 0, 255).astype(np.uint8), box,
+                                             image_size, pix)
+    n = schema.num_keypoints
+    return {"image": crop, "angles": angles.astype(np.float32), "distance": np.float32(distance),
+            "box": box.astype(np.float32), "keypoints": kp[:n].astype(np.float32),
+            "keypoint_visible": visible[:n], "dense_keypoints": kp[n:].astype(np.float32),
+            "dense_visible": visible[n:], "occluded": occluded, "truncated": truncated}
+
+
+def split_instances(num_instances: int, seed: int,
+                    fractions: Sequence[float] = (0.8, 0.1, 0.1)) -> np.ndarray:
+    """Seeded split name per instance (num_instances,): disjoint train/val/test instances.
+
+    With at least 3 instances each split gets at least one.
+    """
+    perm = np.random.default_rng([seed, 7]).permutation(num_instances)
+    n_val = int(round(fractions[1] * num_instances))
+    n_test = int(round(fractions[2] * num_instances))
+    if num_instances >= 3:
+        n_val, n_test = max(n_val, 1), max(n_test, 1)
+    names = np.full(num_instances, "train", dtype="<U5")
+    names[perm[:n_val]] = "val"
+    names[perm[n_val:n_val + n_test]] = "test"
+    return names
+
+
+def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _load_chunk(path: Path, expected: int) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            chunk = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+    return chunk if len(chunk.get("filename", ())) == expected else None
+
+
+def generate(category: str, num_images: int, image_size: int, out_dir: str | Path, *,
+             seed: int = 0, backgrounds_dir: str | Path | None = None,
+             config: SceneConfig = SceneConfig(), overwrite: bool = False,
+             progress: bool = True) -> Path:
+    """Write a real-like image set (module docstring format) and return its directory."""
+    get_family(category)
+    if num_images < 1 or image_size < 8:
+        raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
+                         f"{image_size}")
+    root = Path(out_dir)
+    wanted = {"category": category, "num_images": int(num_images),
+              "image_size": int(image_size), "seed": int(seed),
+              "backgrounds_dir": None if backgrounds_dir is None else str(backgrounds_dir),
+              "scene": dataclasses.asdict(config), "format_version": FORMAT_VERSION}
+    wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
+    meta_path, ann_path = root / "meta.json", root / "annotations.npz"
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text()).get("config")
+        except (OSError, ValueError):
+            old = None
+        if old != wanted:
+            if not overwrite:
+                diff = sorted(k for k in wanted if not isinstance(old, dict)
+                              or old.get(k) != wanted[k])
+                raise ValueError(f"{meta_path} was written with other arguments (differ: "
+                                 f"{diff}); pass overwrite=True to regenerate")
+            for sub in ("images", "chunks"):
+                shutil.rmtree(root / sub, ignore_errors=True)
+        elif ann_path.exists():
+            return root  # complete; load_synthetic checks the annotation file itself
+    if ann_path.exists():
+        ann_path.unlink()  # never leave an old annotation next to new images
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "chunks").mkdir(exist_ok=True)
+    _write_json_atomic(meta_path, {"config": wanted, "complete": False})
+    photos = None if backgrounds_dir is None else backgrounds.PhotoPool(backgrounds_dir)
+    family = get_family(category)
+    views = config.views_per_instance
+    num_instances = math.ceil(num_images / views)
+    splits = split_instances(num_instances, seed, config.split_fractions)
+    side = int(round(config.render_scale * image_size))
+    focal = render.focal_to_fit(side, distance=config.distance_range[0], fill=0.95)
+    chunks, params = [], []
+    with render.Renderer(side, side, focal, smooth=True) as renderer:
+        for inst_id in tqdm(range(num_instances), desc=f"{category} instances",
+                            disable=not progress):
+            p = family.sample_params(np.random.default_rng([seed, inst_id, 0]))
+            params.append(p)
+            first, last = inst_id * views, min((inst_id + 1) * views, num_images)
+            chunk_path = root / "chunks" / f"{inst_id:06d}.npz"
+            chunk = _load_chunk(chunk_path, last - first)
+            if chunk is None:
+                chunk = _render_chunk(renderer, family.build(p), root, first, last, image_size,
+                                      np.random.default_rng([seed, inst_id, 1]), photos, config)
+                chunk["instance"] = np.full(last - first, inst_id, np.int32)
+                chunk["split"] = np.full(last - first, splits[inst_id])
+                _save_npz_atomic(chunk_path, chunk)
+            chunks.append(chunk)
+    arrays = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    arrays["category"] = np.array(category)
+    counts = {s: int(np.sum(arrays["split"] == s)) for s in SPLITS}
+    _write_json_atomic(meta_path, {
+        "config": wanted, "complete": True, "category": category, "image_size": image_size,
+        "seed": seed, "num_images": num_images, "num_instances": num_instances,
+        "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
+        "instance_params": params})
+    _save_npz_atomic(ann_path, arrays)  # last: its presence marks a complete set
+    shutil.rmtree(root / "chunks", ignore_errors=True)
+    return root
+
+
+def _render_chunk(renderer, instance, root, first, last, image_size, rng, photos, config):
+    rows = []
+    for index in range(first, last):
+        view = render_real_like(renderer, instance, image_size, rng, photos, config)
+        name = f"{index:06d}.png"
+        cv2.imwrite(str(root / "images" / name), cv2.cvtColor(view.pop("image"),
+                                                               cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        view["filename"] = name
+        rows.append(view)
+    return {k: np.stack([np.asarray(r[k]) for r in rows]) for k in rows[0]}
+
+
+class SyntheticDataset:
+    """One split of a generated set; NumPy batches in the ``batch.py`` format.
+
+    Attributes:
+      root: the set's directory. category, image_size: from its meta.json.
+      annotations: the split's annotation arrays (``ANNOTATION_KEYS``), file order.
+    """
+
+    def __init__(self, root: Path, meta: dict[str, Any], annotations: dict[str, np.ndarray],
+                 cache_images: bool = False):
+        self.root, self.meta, self.annotations = root, meta, annotations
+        self.category, self.image_size = meta["category"], int(meta["image_size"])
+        self._cache = self._read(np.arange(len(self))) if cache_images else None
+
+    def __len__(self) -> int:
+        return len(self.annotations["filename"])
+
+    @property
+    def instances(self) -> np.ndarray:
+        """The distinct instance ids of this split."""
+        return np.unique(self.annotations["instance"])
+
+    def _read(self, indices: np.ndarray) -> np.ndarray:
+        out = np.empty((len(indices), self.image_size, self.image_size, 3), np.uint8)
+        for j, i in enumerate(indices):
+            path = self.root / "images" / str(self.annotations["filename"][i])
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None or img.shape != out.shape[1:]:
+                raise ValueError(f"missing or unreadable image {path} (expected "
+                                 f"{self.image_size}x{self.image_size} RGB)")
+            out[j] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return out
+
+    def batch(self, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
+        """The batch of split-relative ``indices`` (B,): images NHWC float32 in [0, 1]."""
+        idx = np.asarray(indices, dtype=np.int64)
+        if idx.ndim != 1 or (idx.size and (idx.min() < -len(self) or idx.max() >= len(self))):
+            raise ValueError(f"indices must be a 1-D array in [0, {len(self)}); got {indices!r}")
+        pixels = self._cache[idx] if self._cache is not None else self._read(idx)
+        a = self.annotations
+        out = {"image": pixels.astype(np.float32) / 255.0}
+        for key in ("angles", "keypoints", "keypoint_visible", "dense_keypoints",
+                    "dense_visible", "instance"):
+            out[key] = a[key][idx]
+        validate_batch(out, source=f"synthetic set {self.root}")
+        return out
+
+    def iterate(self, batch_size: int, *, seed: int = 0, shuffle: bool = True,
+                epochs: int | None = None, drop_remainder: bool = True
+                ) -> Iterator[dict[str, np.ndarray]]:
+        """Batches over ``epochs`` (None: forever); epoch e shuffles with ``(seed, e)``."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1; got {batch_size}")
+        if drop_remainder and batch_size > len(self):
+            raise ValueError(f"batch_size {batch_size} exceeds the split's {len(self)} images")
+        epoch = 0
+        while epochs is None or epoch < epochs:
+            order = (np.random.default_rng([seed, epoch]).permutation(len(self)) if shuffle
+                     else np.arange(len(self)))
+            stop = len(order) - batch_size + 1 if drop_remainder else len(order)
+            for start in range(0, max(stop, 0), batch_size):
+                yield self.batch(order[start:start + batch_size])
+            epoch += 1
+
+
+def load_synthetic(root: str | Path, split: str = "train", *,
+                   cache_images: bool = False) -> SyntheticDataset:
+    """Open a set written by ``generate``; ``split`` in ``SPLITS`` or "all".
+
+    Raises:
+      FileNotFoundError: naming the missing meta or annotation file (an incomplete run:
+        re-run generation to resume it).
+      ValueError: naming the corrupt file, or for an unknown split.
+    """
+    root = Path(root)
+    if split not in SPLITS + ("all",):
+        raise ValueError(f"split must be one of {SPLITS + ('all',)}; got {split!r}")
+    meta_path, ann_path = root / "meta.json", root / "annotations.npz"
+    if not meta_path.exists():
+        raise FileNotFoundError(f"{meta_path} not found: not a synthetic set")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError as e:
+        raise ValueError(f"corrupt meta file {meta_path}: {e}") from e
+    if not ann_path.exists():
+        raise FileNotFoundError(f"{ann_path} not found: generation did not finish; re-run "
+                                f"it with the same arguments to resume")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{meta_path}: format_version {meta.get('format_version')!r}, "
+                         f"expected {FORMAT_VERSION}")
+    try:
+        with np.load(ann_path, allow_pickle=False) as z:
+            ann = {k: z[k] for k in ANNOTATION_KEYS}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise ValueError(f"corrupt annotation file {ann_path}: {e}") from e
+    n = len(ann["filename"])
+    if n != meta.get("num_images") or any(len(ann[k]) != n for k in ANNOTATION_KEYS[:-1]):
+        raise ValueError(f"corrupt annotation file {ann_path}: arrays disagree with "
+                         f"{meta.get('num_images')} images")
+    keep = np.ones(n, bool) if split == "all" else ann["split"] == split
+    subset = {k: (v if k == "category" else v[keep]) for k, v in ann.items()}
+    return SyntheticDataset(root, meta, subset, cache_images)
+
+
+def _views_to_batch(views: list[render.RenderedView], instance: np.ndarray
+                    ) -> dict[str, np.ndarray]:
+    batch = {"image": np.stack([v.image for v in views]).astype(np.float32) / 255.0,
+             "angles": np.stack([v.angles for v in views]).astype(np.float32),
+             "keypoints": np.stack([v.keypoints for v in views]),
+             "keypoint_visible": np.stack([v.keypoint_visible for v in views]),
+             "dense_keypoints": np.stack([v.dense_keypoints for v in views]),
+             "dense_visible": np.stack([v.dense_visible for v in views]),
+             "instance": np.asarray(instance, np.int32)}
+    validate_batch(batch, source="synthetic renders")
+    return batch
+
+
+def _clean_renders(instances: list[ShapeInstance], angles: np.ndarray, image_size: int,
+                   ids: np.ndarray, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
+    """Black-background renders (the authors' template renders) of instances[i] at angles[i]."""
+    side = 2 * image_size
+    with render.Renderer(side, side, smooth=True) as renderer:
+        views = []
+        for inst, a in zip(instances, angles):
+            kwargs = {}
+            if rng is not None:
+                kwargs["lights"], kwargs["ambient"] = random_lights(rng, a)
+            views.append(render.render_view(renderer, inst.mesh, inst.keypoints, inst.category,
+                                            a, image_size, render.DEFAULT_DISTANCE, **kwargs))
+    return _views_to_batch(views, ids)
+
+
+def render_template_views(category: str, num_views: int, image_size: int
+                          ) -> dict[str, np.ndarray]:
+    """The template at ``geometry.template_view_angles(num_views)``: a batch of m images."""
+    angles = geometry.template_view_angles(num_views)
+    inst = template_instance(category)
+    return _clean_renders([inst] * num_views, angles, image_size, np.zeros(num_views), None)
+
+
+def random_template_renders(category: str, n: int, image_size: int,
+                            rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The template at the authors' random views (azimuth U[0, 360), elevation N(10, 10),
+    tilt N(0, 5)): a batch of ``n`` images, instance id 0."""
+    angles = render.sample_random_views(rng, n)
+    inst = template_instance(category)
+    return _clean_renders([inst] * n, angles, image_size, np.zeros(n), None)
+
+
+def render_clean_instances(category: str, n: int, image_size: int, rng: np.random.Generator,
+                           views_per_instance: int = 4) -> dict[str, np.ndarray]:
+    """Clean renders of many procedural instances at random views and lights (the "D"
+    regime, as Render-for-CNN's synthetic data): a batch of ``n`` images; instance ids
+    count the instances of this call."""
+    family = get_family(category)
+    ids = np.arange(n) // views_per_instance
+    built = [family.sample(rng) for _ in range(int(ids[-1]) + 1)] if n else []
+    angles = render.sample_random_views(rng, n)
+    return _clean_renders([built[i] for i in ids], angles, image_size, ids, rng)
