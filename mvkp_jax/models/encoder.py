@@ -1,0 +1,180 @@
+"""Descriptor encoder: GoogLeNet truncated after inception_4a at stride 4, with a conv STN.
+
+Layout (torchvision ``googlenet`` names, channels x ``width``)::
+
+  conv1 7x7/2 pad 3 (64) -> pool1 3x3/2 pad 1 -> conv2 1x1 (64) -> conv3 3x3 (192)
+  -> pool2 3x3/1 pad 1 -> inception3a (256) -> inception3b (480) -> pool3 3x3/1 pad 1
+  -> inception4a (512; conv STN on branches 2 and 3) -> head 1x1 (d) -> L2 normalise.
+
+Stride 4 (the authors' modification of GoogLeNet's stride 16): pool1 gets padding 1 and
+pool2/pool3 stride 1. pool1 uses floor mode (torchvision's ceil mode with padding 1 would give
+57 at 224), so an input of n pixels gives ``output_size(n) = ceil(ceil(n / 2) / 2) =
+ceil(n / 4)`` cells (224 -> 56, 112 -> 28; the authors' Caffe net gave about 55). Every
+stage is centred, so cell (i, j) is centred on pixel index (4 i, 4 j), i.e. on
+(x, y) = (4 j + 0.5, 4 i + 0.5) in the batch format's pixel-centre convention.
+
+Input normalisation ('inception', the default): 2 x - 1 for x in [0, 1]. torchvision's
+ImageNet GoogLeNet weights are used with ``transform_input=True``, which maps the ImageNet
+mean/std-normalised input back to exactly this, so converted weights see what they were
+trained on. 'imagenet' applies the plain mean/std normalisation instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from mvkp_jax.models.conv_stn import conv_stn_block
+from mvkp_jax.models.layers import ConvBN, Inception, conv_bn_same, max_pool, pool_output_size
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+# torchvision GoogLeNet Inception arguments (in_ch is derived): c1, c3r, c3, c5r, c5, pool_proj.
+_INCEPTION_3A = (64, 96, 128, 16, 32, 32)
+_INCEPTION_3B = (128, 128, 192, 32, 96, 64)
+_INCEPTION_4A = (192, 96, 208, 16, 48, 64)
+
+
+@dataclasses.dataclass(frozen=True)
+class EncoderConfig:
+    """Descriptor encoder hyper-parameters (defaults = the small CPU preset).
+
+    Attributes:
+      width: channel multiplier; 1.0 gives torchvision's sizes (needed to load its weights).
+      descriptor_dim: d, channels of the unit-norm descriptor map.
+      use_conv_stn: conv spatial transformer on inception_4a's branches 2 and 3.
+      input_size: the square input size this preset is meant for (images of any size work).
+      input_norm: 'inception' (2 x - 1, matches converted torchvision weights) or 'imagenet'.
+      eps: added to the squared norm before the L2 normalisation (all-zero safe).
+    """
+
+    width: float = 0.25
+    descriptor_dim: int = 64
+    use_conv_stn: bool = True
+    input_size: int = 96
+    input_norm: Literal["inception", "imagenet"] = "inception"
+    eps: float = 1e-12
+
+    def __post_init__(self) -> None:
+        if not self.width > 0:
+            raise ValueError(f"width must be > 0, got {self.width}")
+        if self.descriptor_dim < 1:
+            raise ValueError(f"descriptor_dim must be >= 1, got {self.descriptor_dim}")
+        if self.input_norm not in ("inception", "imagenet"):
+            raise ValueError(f"input_norm must be 'inception' or 'imagenet', got "
+                             f"{self.input_norm!r}")
+
+
+PRESETS: dict[str, EncoderConfig] = {
+    "paper": EncoderConfig(width=1.0, descriptor_dim=128, use_conv_stn=True, input_size=224),
+    "cpu": EncoderConfig(),
+}
+
+
+def get_encoder_config(name: str) -> EncoderConfig:
+    """The preset called ``name`` ('paper' or 'cpu')."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown encoder preset {name!r}; valid: {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+def l2_normalize(x: jax.Array, eps: float = 1e-12) -> jax.Array:
+    """x / ||x|| over the last axis; eps keeps the value and gradient finite at x = 0."""
+    return x * jax.lax.rsqrt(jnp.sum(jnp.square(x), axis=-1, keepdims=True) + eps)
+
+
+def check_images(images: jax.Array) -> None:
+    """Raise ValueError unless ``images`` is a float (B, H, W, 3) NHWC batch (trace time)."""
+    shape, dtype = tuple(images.shape), images.dtype
+    if len(shape) != 4:
+        raise ValueError(f"images must have shape (B, H, W, 3), got shape {shape}")
+    if shape[-1] != 3:
+        hint = (" (it looks channels-first (B, 3, H, W); transpose to NHWC)"
+                if shape[1] == 3 else "")
+        raise ValueError(f"images must have shape (B, H, W, 3), got shape {shape}{hint}")
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise ValueError(f"images must be floating point in [0, 1] with shape (B, H, W, 3), "
+                         f"got dtype {dtype} (convert with x.astype(float32) / 255)")
+
+
+class DescriptorEncoder(nnx.Module):
+    """Dense unit-norm local descriptors of an RGB image batch.
+
+    Args:
+      config: hyper-parameters (see ``EncoderConfig``).
+      rngs: parameter initialisation keys.
+    """
+
+    stride: int = 4
+    cell_centre_offset: float = 0.5  # cell i is centred at pixel coordinate 4 i + 0.5
+
+    def __init__(self, config: EncoderConfig = EncoderConfig(), *, rngs: nnx.Rngs) -> None:
+        self.config = config
+
+        def ch(c: int) -> int:
+            return max(1, int(round(c * config.width)))
+
+        self.conv1 = ConvBN(3, ch(64), 7, stride=2, padding=3, rngs=rngs)
+        self.conv2 = ConvBN(ch(64), ch(64), 1, rngs=rngs)
+        self.conv3 = ConvBN(ch(64), ch(192), 3, padding=1, rngs=rngs)
+        self.inception3a = Inception(ch(192), *map(ch, _INCEPTION_3A), rngs=rngs)
+        self.inception3b = Inception(self.inception3a.out_ch, *map(ch, _INCEPTION_3B),
+                                     rngs=rngs)
+        spatial = conv_stn_block if config.use_conv_stn else conv_bn_same
+        self.inception4a = Inception(self.inception3b.out_ch, *map(ch, _INCEPTION_4A),
+                                     spatial_block=spatial, rngs=rngs)
+        self.feature_dim = self.inception4a.out_ch
+        self.head = nnx.Conv(self.feature_dim, config.descriptor_dim, (1, 1), rngs=rngs)
+
+    @staticmethod
+    def output_size(input_size: int) -> int:
+        """Descriptor map side for an input side of ``input_size`` (= ceil(n / 4))."""
+        if input_size < 1:
+            raise ValueError(f"input_size must be >= 1, got {input_size}")
+        after_conv1 = (input_size + 2 * 3 - 7) // 2 + 1
+        return pool_output_size(after_conv1, 3, 2, padding=1, ceil_mode=False)
+
+    def normalize_input(self, images: jax.Array) -> jax.Array:
+        """(B, H, W, 3) in [0, 1] -> the network's input scale (see module docstring)."""
+        if self.config.input_norm == "inception":
+            return images * 2.0 - 1.0
+        return (images - jnp.asarray(IMAGENET_MEAN)) / jnp.asarray(IMAGENET_STD)
+
+    def features(self, images: jax.Array, *, train: bool = False) -> jax.Array:
+        """inception_4a features before the head.
+
+        Args:
+          images: (B, H, W, 3) float in [0, 1].
+        Returns:
+          (B, output_size(H), output_size(W), feature_dim) (feature_dim = 512 at width 1).
+        """
+        check_images(images)
+        x = self.normalize_input(images.astype(jnp.float32))
+        x = max_pool(self.conv1(x, train=train), 3, 2, padding=1)
+        x = self.conv3(self.conv2(x, train=train), train=train)
+        x = max_pool(x, 3, 1, padding=1, ceil_mode=True)
+        x = self.inception3b(self.inception3a(x, train=train), train=train)
+        x = max_pool(x, 3, 1, padding=1, ceil_mode=True)
+        return self.inception4a(x, train=train)
+
+    def __call__(self, images: jax.Array, *, train: bool = False) -> jax.Array:
+        """Unit-norm descriptors.
+
+        Args:
+          images: (B, H, W, 3) float in [0, 1] (NHWC, as in ``mvkp_jax.data.batch``).
+          train: BatchNorm uses (and updates) batch statistics when True.
+        Returns:
+          (B, output_size(H), output_size(W), descriptor_dim), unit L2 norm over channels.
+        """
+        return l2_normalize(self.head(self.features(images, train=train)), self.config.eps)
+
+
+def cell_centres(n_cells: int) -> np.ndarray:
+    """Pixel coordinates (pixel-centre convention) of the centres of ``n_cells`` cells."""
+    return DescriptorEncoder.stride * np.arange(n_cells) + DescriptorEncoder.cell_centre_offset
