@@ -12,6 +12,8 @@ crop + sparse/dense keypoint projection and depth visibility). Writes
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pyrender
 import trimesh
@@ -58,7 +60,10 @@ def main(argv: list[str]) -> None:
         us = median_us(lambda: fn(views[next(counter) % len(views)]), **timing)
         rows.append({"case": case, "faces": faces, "us": us, "per_s": 1e6 / us})
 
+    cube = trimesh.creation.box((0.5, 0.5, 0.5))
+    load_before = os.getloadavg()[0]
     with render.Renderer(size, size) as r:
+        add("colour+depth cube (fixed cost)", len(cube.faces), lambda v: r.render(cube, *v))
         add("colour+depth icosphere", len(sphere.faces), lambda v: r.render(sphere, *v))
         add("colour+depth chair", len(chair.faces), lambda v: r.render(chair, *v))
         add("colour+depth chair, mesh converted every call", len(chair.faces),
@@ -69,7 +74,10 @@ def main(argv: list[str]) -> None:
     with render.Renderer(size, size, msaa=True) as r:
         add("colour+depth chair, pyrender 4x MSAA", len(chair.faces), lambda v: r.render(chair, *v))
     print(format_table(rows))
-    path = write_results("render", rows, extra={"size": size, "quick": FLAGS.value})
+    # The machine is shared: the load average says how much of it the renders had.
+    load = {"load_average_before": load_before, "load_average_after": os.getloadavg()[0]}
+    print(load)
+    path = write_results("render", rows, extra={"size": size, "quick": FLAGS.value, **load})
     print(f"wrote {path}")
 
 

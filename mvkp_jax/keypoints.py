@@ -280,34 +280,39 @@ def prune_real_points(
 
 
 def visible_by_depth(
-    points_depth: ArrayLike,
+    points_cam_depth: ArrayLike,
     pixels: ArrayLike,
     depth_map: ArrayLike,
     tol: float = 0.01,
     slope: bool = True,
+    max_step: float = 0.1,
 ) -> np.ndarray:
     """Visibility of projected points from a rendered depth buffer.
 
-    A point is visible when it lies inside the image, in front of the camera and not
-    behind the surface stored at its pixel: ``depth <= buffer + tol (+ local slope)``.
-    Background pixels (depth 0) hide nothing. With ``slope`` the tolerance grows by the
-    largest depth step from the pixel to its 4 neighbours, since a point at a pixel's
-    edge may sit on a steep surface whose buffer value was sampled at the pixel centre.
+    A point is visible when it lies inside the image, in front of the camera and not more
+    than ``tol`` behind the surface seen at its pixel. Background pixels (depth 0) hide
+    nothing. The buffer holds the surface depth at the pixel *centre*; with ``slope`` it is
+    extrapolated to the point's exact sub-pixel position along the local depth gradient
+    (central differences, one-sided next to a jump: neighbours differing by more than
+    ``max_step`` or background are a different surface). Measured against exact ray casting
+    this beat both a plain 1-pixel test and a tolerance widened by the largest neighbour
+    step, which lets points on thin parts show through (benchmarks in the render tests).
 
     Args:
-      points_depth: (N,) depth along the optical axis (``geometry.project_points``).
+      points_cam_depth: (N,) depth along the optical axis (``geometry.project_points``).
       pixels: (N, 2) (u, v) pixel coordinates, pixel centres at +0.5.
       depth_map: (H, W) rendered depth, 0 = background.
       tol: absolute tolerance in scene units (1 cm for a unit-diagonal object at 3 m).
-      slope: add the local-slope tolerance.
+      slope: extrapolate the surface along its local gradient.
+      max_step: largest depth difference between neighbouring pixels of one surface.
     Returns:
       (N,) bool.
     """
-    z = np.asarray(points_depth, dtype=np.float64)
+    z = np.asarray(points_cam_depth, dtype=np.float64)
     uv = np.asarray(pixels, dtype=np.float64)
     buf = np.asarray(depth_map, dtype=np.float64)
     if uv.shape != z.shape + (2,) or z.ndim != 1 or buf.ndim != 2:
-        raise ValueError(f"need points_depth (N,), pixels (N, 2), depth_map (H, W); got "
+        raise ValueError(f"need points_cam_depth (N,), pixels (N, 2), depth_map (H, W); got "
                          f"{z.shape}, {uv.shape}, {buf.shape}")
     h, w = buf.shape
     finite = np.all(np.isfinite(uv), axis=1) & np.isfinite(z)
@@ -316,11 +321,18 @@ def visible_by_depth(
     inside = finite & (col >= 0) & (col < w) & (row >= 0) & (row < h) & (z > 0)
     c, r = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
     surface = buf[r, c]
-    allow = np.full(z.shape, float(tol))
     if slope:
-        pad = np.pad(buf, 1, mode="edge")
-        for dr, dc in ((0, 1), (2, 1), (1, 0), (1, 2)):
-            nb = pad[r + dr, c + dc]
-            step = np.where((nb > 0) & (surface > 0), np.abs(nb - surface), 0.0)
-            allow = np.maximum(allow, float(tol) + step)
-    return inside & ((surface == 0) | (z <= surface + allow))
+        pad = np.pad(buf, 1)  # zero border = background
+        centre = surface > 0
+
+        def gradient(dr: int, dc: int) -> np.ndarray:
+            before, after = pad[r + 1 - dr, c + 1 - dc], pad[r + 1 + dr, c + 1 + dc]
+            ok_b = centre & (before > 0) & (np.abs(before - surface) < max_step)
+            ok_a = centre & (after > 0) & (np.abs(after - surface) < max_step)
+            return np.where(ok_a & ok_b, (after - before) / 2,
+                            np.where(ok_a, after - surface, np.where(ok_b, surface - before, 0.0)))
+
+        du = np.where(inside, uv[:, 0] - c - 0.5, 0.0)
+        dv = np.where(inside, uv[:, 1] - r - 0.5, 0.0)
+        surface = np.where(centre, surface + gradient(0, 1) * du + gradient(1, 0) * dv, 0.0)
+    return inside & ((surface == 0) | (z <= surface + tol))

@@ -210,25 +210,41 @@ def test_unannotated_face_prunes_nothing():
 def test_visible_by_depth_hand_cases():
     depth = np.zeros((4, 5), np.float32)
     depth[1:3, 1:4] = 2.0
-    depth[2, 3] = 2.5  # a step of 0.5 next to (2, 2)
     pix = np.array([
         [1.5, 1.5],  # on the surface
         [1.5, 1.5],  # 5 cm behind it
         [0.5, 0.5],  # background pixel: nothing in front
         [5.2, 1.0],  # right of the image
         [-0.1, 1.0],  # left of the image
-        [2.5, 2.5],  # pixel (2, 2), next to the step: slope tolerance 0.5
         [1.5, 1.5],  # behind the camera
+        [np.nan, 1.5],  # not projected
     ])
-    z = np.array([2.0, 2.05, 7.0, 1.0, 1.0, 2.4, -1.0])
-    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth),
-                                  [1, 0, 1, 0, 0, 1, 0])
-    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth, slope=False),
-                                  [1, 0, 1, 0, 0, 0, 0])
-    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth, tol=0.06, slope=False),
+    z = np.array([2.0, 2.05, 7.0, 1.0, 1.0, -1.0, 2.0])
+    expected = [1, 0, 1, 0, 0, 0, 0]
+    for slope in (True, False):
+        np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth, slope=slope), expected)
+    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth, tol=0.06),
                                   [1, 1, 1, 0, 0, 0, 0])
     with pytest.raises(ValueError, match="pixels"):
         kp.visible_by_depth(z, pix[:3], depth)
+
+
+def test_visible_by_depth_follows_the_local_slope():
+    # A ramp 2 + 0.05 * column (depth sampled at pixel centres), then a 0.5 jump at col 5.
+    depth = np.tile(2.0 + 0.05 * np.arange(8), (3, 1))
+    depth[:, 5:] += 0.5
+    # In pixel 3 (centre 3.5, buffer 2.15): at u = 3.9 the ramp is at 2.17, at u = 3.1 at 2.13.
+    pix = np.array([[3.9, 1.5], [3.1, 1.5], [4.9, 1.5]])
+    z = np.array([2.175, 2.145, 2.215])
+    # Pixel 4 (buffer 2.2) lies next to the jump: its slope comes from the left side only,
+    # so at u = 4.9 the surface is 2.22 and z = 2.215 is in front.
+    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth), [1, 0, 1])
+    np.testing.assert_array_equal(kp.visible_by_depth(z, pix, depth, slope=False), [0, 1, 0])
+    # Counting the jump as surface (central slope (2.75 - 2.15) / 2) would put the surface
+    # at 2.2 + 0.3 * 0.4 = 2.32 there.
+    z2 = np.array([2.325])
+    assert not kp.visible_by_depth(z2, pix[2:], depth)[0]
+    assert kp.visible_by_depth(z2, pix[2:], depth, max_step=1.0)[0]
 
 
 # ------------------------------------------------------------------ templates

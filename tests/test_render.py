@@ -103,8 +103,9 @@ def test_positive_tilt_turns_the_object_counter_clockwise(renderer):
     assert turned - base == pytest.approx(20.0, abs=1.0)
 
 
-def _ray_cast_visible(mesh, points, eye, eps=5e-3):
-    """Exact visibility by Moller-Trumbore ray casting: no triangle between eye and point."""
+def _ray_cast_visible(mesh, points, eye, eps=0.01):
+    """Exact visibility by Moller-Trumbore ray casting: no triangle more than ``eps`` in front
+    of the point (the same "on the surface" allowance as the depth test's ``tol``)."""
     tri = mesh.triangles  # (T, 3, 3)
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     d = points - eye  # (P, 3); the point is at ray parameter t = 1
@@ -128,15 +129,17 @@ def test_depth_visibility_agrees_with_ray_casting(renderer):
     schema = kp.get_schema("chair")
     dense, _ = kp.densify(schema, points)
     rng = np.random.default_rng(0)
-    agree = total = 0
-    for angles in render.sample_random_views(rng, 10):
+    agree = np.zeros(2)
+    total = 0
+    for angles in render.sample_random_views(rng, 16):
         out = renderer.render(mesh, *angles)
         pix, depth = geometry.project_points(dense, *angles, 3.0, renderer.intrinsics)
-        by_depth = kp.visible_by_depth(depth, pix, out.depth)
         exact = _ray_cast_visible(mesh, dense, geometry.camera_position(*angles[:2], 3.0))
-        agree += (by_depth == exact).sum()
+        for k, slope in enumerate((True, False)):
+            agree[k] += (kp.visible_by_depth(depth, pix, out.depth, slope=slope) == exact).sum()
         total += len(dense)
-    assert agree / total >= 0.95, agree / total
+    assert agree[0] / total >= 0.95, agree / total
+    assert agree[0] > agree[1]  # the slope term beats the plain 1-pixel test
 
 
 def test_one_context_renders_many_views_without_growing(renderer):
