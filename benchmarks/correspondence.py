@@ -56,10 +56,11 @@ def gemm_rate_flops(n: int = 2048, repeat: int = 10) -> float:
     return 2.0 * n ** 3 / (us * 1e-6)
 
 
-def time_jax(q: np.ndarray, kd: np.ndarray, temperature: float, **timing: Any
-             ) -> tuple[float, float, np.ndarray]:
-    """(compile_us, steady_us, output) of a fresh ``jax.jit(correspondence_maps)``."""
-    fn = jax.jit(functools.partial(corr.correspondence_maps, temperature=temperature))
+def time_jax(q: np.ndarray, kd: np.ndarray, temperature: float, *, reference: bool = False,
+             **timing: Any) -> tuple[float, float, np.ndarray]:
+    """(compile_us, steady_us, output) of a fresh ``jax.jit`` of the fast (or reference) path."""
+    maps_fn = corr.correspondence_maps_reference if reference else corr.correspondence_maps
+    fn = jax.jit(functools.partial(maps_fn, temperature=temperature))
     qj, kdj = jnp.asarray(q), jnp.asarray(kd)
     compile_us = timed_once_us(lambda: fn(qj, kdj).block_until_ready())
     steady = median_us(lambda: fn(qj, kdj).block_until_ready(), **timing)
@@ -120,6 +121,7 @@ def main() -> None:
             c_us, us, out_jax = time_jax(q, kd, temperature, **timing)
             compile_us.setdefault(i, c_us)
             keep(i, "jax", us)
+            keep(i, "jax_reference", time_jax(q, kd, temperature, reference=True, **timing)[1])
             keep(i, "numpy", median_us(
                 lambda: correspondence_maps_numpy(q, kd, temperature=temperature), **timing))
             ref = reference64(q, kd, temperature)
@@ -150,6 +152,8 @@ def main() -> None:
                      "jax_over_torch": None if torch_us is None else jax_us / torch_us,
                      "jax_over_floor": jax_us / floor, "compile_us": compile_us[i]})
     print(format_table(rows))
+    print("vmap reference path, us: " + ", ".join(
+        f"{r['case']}: {best[i, 'jax_reference']:.0f}" for i, r in enumerate(rows)))
     print(f"GEMM rate {rate / 1e9:.0f} GFLOP/s (2048^2 float32 jnp.matmul), {threads} threads, "
           f"{rounds} round(s), m={M_VIEWS} N={N_KEYPOINTS} T={temperature}")
     sweep = temperature_sweep()
@@ -157,7 +161,9 @@ def main() -> None:
     path = write_results("correspondence", rows, extra={
         "gemm_gflops": rate / 1e9, "threads": threads, "rounds": rounds,
         "m": M_VIEWS, "N": N_KEYPOINTS, "temperature": temperature,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""), "temperature_sweep": sweep})
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "reference_path_us": {r["case"]: best[i, "jax_reference"] for i, r in enumerate(rows)},
+        "temperature_sweep": sweep})
     print(f"wrote {path}")
 
 

@@ -16,8 +16,8 @@ Variants of one map (descriptors unit norm, so s = <L1(x_k), L2(i, j)> lies in [
 * ``"softmax"`` (paper, default): C = softmax over all (i, j) of relu(s) / temperature.
   With temperature 1 the logits span at most [0, 1] and the map over 56*56 cells is nearly
   flat (peak ~1e-3); ``DEFAULT_TEMPERATURE`` was chosen by measuring peak value and effective
-  support (exp(entropy)) on a spatially smooth descriptor field, see
-  ``benchmarks/correspondence.py --temperature-sweep`` and ``DEFAULT_TEMPERATURE``.
+  support (exp(entropy)) on a spatially smooth descriptor field (the ``temperature_sweep``
+  of ``benchmarks/correspondence.py``; figures at ``DEFAULT_TEMPERATURE``).
 * ``"authors"``: the authors' code, 10 * relu(s) / sum_(i,j) exp(relu(s)), optionally after a
   bilinear resize of the query map (``resize_to=28`` as in their code; no re-normalisation,
   no antialiasing, which is what ``F.interpolate(mode="bilinear")`` did). No temperature.
@@ -44,7 +44,7 @@ Variant = Literal["softmax", "authors"]
 VARIANTS: tuple[str, ...] = ("softmax", "authors")
 
 DEFAULT_STRIDE = 4
-# Measured (benchmarks/correspondence.py, "temperature_sweep": 56x56 Gaussian-smoothed random
+# Measured (benchmarks/correspondence.py, temperature_sweep: 56x56 Gaussian-smoothed random
 # unit-descriptor field, smoothing 1-2 cells, keypoint descriptor = the field at one cell plus
 # noise, cos 0.95): T = 1 spreads the map over ~3120 of 3136 cells (peak 8e-4); T = 0.1 over
 # 23-33 effective cells (exp entropy) with 77-81% of the mass within 2 cells of the match;
