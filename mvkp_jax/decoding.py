@@ -28,10 +28,11 @@ def encode_angle(angle: ArrayLike, bins: AngleBins) -> jax.Array:
     width = jnp.float32(bins.width)
     low = jnp.float32(bins.low)
     if not bins.circular:
-        # Same as geometry.wrap_degrees, but leaves in-range angles untouched (no rounding).
-        wrapped = jnp.mod(a + 180.0, 360.0) - 180.0
-        wrapped = jnp.where(wrapped == -180.0, 180.0, wrapped)
-        a = jnp.where((a > 180.0) | (a <= -180.0), wrapped, a)
+        # geometry.wrap_degrees into (-180, 180]; subtracting whole turns is exact in float32
+        # for |a| <= 1440 (Sterbenz), unlike mod(a + 180, 360), which rounds a + 180.
+        a = a - 360.0 * jnp.ceil((a - 180.0) / 360.0)
+        # wrap_degrees computes a + 180 in float64, which rounds |a| <= 2^-46 to exactly 0.
+        a = jnp.where(jnp.abs(a) <= 2.0**-46, 0.0, a)
     idx = jnp.floor((a - low) / width)
     # float32 division can round across an edge; compare with the edges themselves instead.
     idx = idx - (a < low + idx * width) + (a >= low + (idx + 1.0) * width)
