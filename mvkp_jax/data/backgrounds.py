@@ -172,7 +172,11 @@ def random_background(rng: np.random.Generator, h: int, w: int,
     bad = [k for k in names if k not in KINDS]
     if bad or not names:
         raise ValueError(f"kinds must be a non-empty subset of {KINDS}; got {kinds!r}")
-    if photos is not None and (kinds is None or "photo" in names) and rng.random() < 0.5:
+    if names == ["photo"] and photos is None:
+        raise ValueError("kinds=['photo'] needs a photo pool (photos=None)")
+    only_photos = names == ["photo"]
+    if photos is not None and (kinds is None or "photo" in names) and (
+            only_photos or rng.random() < 0.5):
         img = photos.sample(rng, h, w)
     else:
         procedural = [k for k in names if k != "photo"] or ["noise"]

@@ -118,7 +118,11 @@ def _jitter_box(rng: np.random.Generator, box: Sequence[float], config: SceneCon
 def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_size: int,
                      rng: np.random.Generator, photos: backgrounds.PhotoPool | None = None,
                      config: SceneConfig = SceneConfig()) -> dict[str, Any]:
-    """One real-like crop of ``instance``: image (S, S, 3) uint8 plus its annotation."""
+    """One real-like crop of ``instance``: image (S, S, 3) uint8 plus its annotation.
+
+    The crop is taken first and the background, occluder and noise are drawn at crop
+    resolution: the same picture as compositing at render size, at a fraction of the cost.
+    """
     schema = keypoints.get_schema(instance.category)
     angles, distance = sample_viewpoint(rng, config)
     lights, ambient = random_lights(rng, angles)
@@ -127,29 +131,31 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
     pts = np.concatenate([instance.keypoints, dense3d])
     pix, depth = geometry.project_points(pts, *angles, distance, renderer.intrinsics)
     visible = keypoints.visible_by_depth(depth, pix, out.depth, tol=config.visibility_tol)
-    h, w = out.mask.shape
-    bg = backgrounds.random_background(rng, h, w, photos).astype(np.float32)
-    # A slightly soft silhouette, as a real photo's object boundary.
-    alpha = cv2.GaussianBlur(out.mask.astype(np.float32), (0, 0), 0.6)[..., None]
-    image = alpha * out.color.astype(np.float32) + (1 - alpha) * bg
     obj_box = preprocess.box_from_mask(out.mask)
-    col = np.clip(np.floor(pix[:, 0]).astype(int), 0, w - 1)
-    row = np.clip(np.floor(pix[:, 1]).astype(int), 0, h - 1)
-    occluded = bool(rng.random() < config.occluder_prob)
-    if occluded:
-        occ, fill = backgrounds.random_occluder(rng, obj_box, h, w, photos)
-        image[occ] = fill[occ]
-        visible &= ~occ[row, col]
     box, truncated = _jitter_box(rng, obj_box, config)
     visible &= ((pix[:, 0] >= box[0]) & (pix[:, 0] < box[2]) & (pix[:, 1] >= box[1])
                 & (pix[:, 1] < box[3]))
+    s = image_size
+    color, kp, transform = preprocess.crop_and_resize(out.color, box, s, pix)
+    # Resampling the mask as floats gives the soft, anti-aliased silhouette of a photo.
+    alpha = preprocess.crop_and_resize(out.mask.astype(np.float32), box, s)[0][..., None]
+    inside = preprocess.crop_and_resize(np.ones(out.mask.shape, bool), box, s)[0]
+    bg = backgrounds.random_background(rng, s, s, photos).astype(np.float32)
+    image = alpha * color.astype(np.float32) + (1.0 - alpha) * bg
+    col = np.clip(np.floor(kp[:, 0]).astype(int), 0, s - 1)
+    row = np.clip(np.floor(kp[:, 1]).astype(int), 0, s - 1)
+    occluded = bool(rng.random() < config.occluder_prob)
+    if occluded:
+        occ_box = transform.apply(np.reshape(obj_box, (2, 2))).ravel()
+        occ, fill = backgrounds.random_occluder(rng, occ_box, s, s, photos)
+        image[occ] = fill[occ]
+        visible &= ~occ[row, col]
     if rng.random() < 0.3:
-        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.3, 1.2))
+        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.3, 1.0))
     image += rng.normal(0.0, rng.uniform(0.0, 6.0), image.shape).astype(np.float32)
-    crop, kp, _ = preprocess.crop_and_resize(np.clip(image, 0, 255).astype(np.uint8), box,
-                                             image_size, pix)
+    image = np.where(inside[..., None], np.clip(image, 0, 255), 0).astype(np.uint8)
     n = schema.num_keypoints
-    return {"image": crop, "angles": angles.astype(np.float32), "distance": np.float32(distance),
+    return {"image": image, "angles": angles.astype(np.float32), "distance": np.float32(distance),
             "box": box.astype(np.float32), "keypoints": kp[:n].astype(np.float32),
             "keypoint_visible": visible[:n], "dense_keypoints": kp[n:].astype(np.float32),
             "dense_visible": visible[n:], "occluded": occluded, "truncated": truncated}
@@ -398,36 +404,45 @@ def _views_to_batch(views: list[render.RenderedView], instance: np.ndarray
     return batch
 
 
-def _clean_renders(instances: list[ShapeInstance], angles: np.ndarray, image_size: int,
+def _clean_renders(models: list[Any], category: str, angles: np.ndarray, image_size: int,
                    ids: np.ndarray, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
-    """Black-background renders (the authors' template renders) of instances[i] at angles[i]."""
+    """Black-background renders (the authors' template renders) of models[i] at angles[i].
+
+    A model is anything with ``mesh`` and ``keypoints`` (N, 3): a ``ShapeInstance`` or a
+    ``templates.Template``. With ``rng`` the lights are random, else the camera key light.
+    """
     side = 2 * image_size
     with render.Renderer(side, side, smooth=True) as renderer:
         views = []
-        for inst, a in zip(instances, angles):
+        for model, a in zip(models, angles):
             kwargs = {}
             if rng is not None:
                 kwargs["lights"], kwargs["ambient"] = random_lights(rng, a)
-            views.append(render.render_view(renderer, inst.mesh, inst.keypoints, inst.category,
-                                            a, image_size, render.DEFAULT_DISTANCE, **kwargs))
+            views.append(render.render_view(renderer, model.mesh, model.keypoints, category,
+                                            a, image_size, render.DEFAULT_DISTANCE,
+                                            depth_tol=SceneConfig.visibility_tol, **kwargs))
     return _views_to_batch(views, ids)
 
 
-def render_template_views(category: str, num_views: int, image_size: int
+def render_template_views(category: str, num_views: int, image_size: int, *,
+                          elevation: float = 10.0, template: Any = None
                           ) -> dict[str, np.ndarray]:
-    """The template at ``geometry.template_view_angles(num_views)``: a batch of m images."""
-    angles = geometry.template_view_angles(num_views)
-    inst = template_instance(category)
-    return _clean_renders([inst] * num_views, angles, image_size, np.zeros(num_views), None)
+    """The template at ``geometry.template_view_angles(num_views, elevation)``: a batch of m
+    images, instance id 0. ``template`` (with ``mesh``, ``keypoints``) replaces the
+    procedural ``template_instance(category)``, e.g. a ShapeNet model."""
+    angles = geometry.template_view_angles(num_views, elevation)
+    model = template if template is not None else template_instance(category)
+    return _clean_renders([model] * num_views, category, angles, image_size,
+                          np.zeros(num_views), None)
 
 
-def random_template_renders(category: str, n: int, image_size: int,
-                            rng: np.random.Generator) -> dict[str, np.ndarray]:
+def random_template_renders(category: str, n: int, image_size: int, rng: np.random.Generator,
+                            *, template: Any = None) -> dict[str, np.ndarray]:
     """The template at the authors' random views (azimuth U[0, 360), elevation N(10, 10),
     tilt N(0, 5)): a batch of ``n`` images, instance id 0."""
     angles = render.sample_random_views(rng, n)
-    inst = template_instance(category)
-    return _clean_renders([inst] * n, angles, image_size, np.zeros(n), None)
+    model = template if template is not None else template_instance(category)
+    return _clean_renders([model] * n, category, angles, image_size, np.zeros(n), None)
 
 
 def render_clean_instances(category: str, n: int, image_size: int, rng: np.random.Generator,
@@ -439,4 +454,5 @@ def render_clean_instances(category: str, n: int, image_size: int, rng: np.rando
     ids = np.arange(n) // views_per_instance
     built = [family.sample(rng) for _ in range(int(ids[-1]) + 1)] if n else []
     angles = render.sample_random_views(rng, n)
-    return _clean_renders([built[i] for i in ids], angles, image_size, ids, rng)
+    return _clean_renders([built[i] for i in ids], category, angles, image_size, ids,
+                          rng)

@@ -1,0 +1,259 @@
+"""Synthetic image set: format, determinism, keypoint geometry, resume, corruption, loader."""
+
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from mvkp_jax import geometry, keypoints, preprocess, render
+from mvkp_jax.data import backgrounds, synthetic
+from mvkp_jax.data.batch import validate_batch
+from mvkp_jax.shapes import get_family, template_instance
+
+SIZE = 32
+SCENE = synthetic.SceneConfig(views_per_instance=3)
+
+
+def _generate(path, **kw):
+    args = dict(category="chair", num_images=14, image_size=SIZE, out_dir=path, seed=3,
+                config=SCENE, progress=False)
+    args.update(kw)
+    return synthetic.generate(**args)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    return _generate(tmp_path_factory.mktemp("syn") / "chair")
+
+
+def _annotations(root):
+    with np.load(root / "annotations.npz", allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_format_and_meta(dataset_dir):
+    meta = json.loads((dataset_dir / "meta.json").read_text())
+    ann = _annotations(dataset_dir)
+    assert meta["complete"] and meta["format_version"] == synthetic.FORMAT_VERSION
+    assert meta["num_images"] == 14 and meta["num_instances"] == 5  # ceil(14 / 3)
+    assert sum(meta["counts"].values()) == 14
+    assert set(ann) == set(synthetic.ANNOTATION_KEYS) and str(ann["category"]) == "chair"
+    n = keypoints.get_schema("chair").num_keypoints
+    assert ann["keypoints"].shape == (14, n, 2) and ann["angles"].shape == (14, 3)
+    assert list(ann["filename"]) == [f"{i:06d}.png" for i in range(14)]
+    for name in ann["filename"]:
+        assert cv2.imread(str(dataset_dir / "images" / name)).shape == (SIZE, SIZE, 3)
+    assert not (dataset_dir / "chunks").exists()
+    np.testing.assert_array_equal(ann["instance"], np.arange(14) // 3)
+
+
+def test_split_is_by_instance(dataset_dir):
+    ann = _annotations(dataset_dir)
+    owners = {}
+    for inst, split in zip(ann["instance"], ann["split"]):
+        assert owners.setdefault(int(inst), str(split)) == str(split)
+    assert set(owners.values()) == set(synthetic.SPLITS)
+    sets = [set(synthetic.load_synthetic(dataset_dir, s).instances) for s in synthetic.SPLITS]
+    assert not (sets[0] & sets[1] or sets[0] & sets[2] or sets[1] & sets[2])
+
+
+def test_split_instances_fractions():
+    names = synthetic.split_instances(100, seed=0, fractions=(0.7, 0.2, 0.1))
+    assert [int(np.sum(names == s)) for s in synthetic.SPLITS] == [70, 20, 10]
+    small = synthetic.split_instances(3, seed=0)
+    assert sorted(small) == ["test", "train", "val"]
+    np.testing.assert_array_equal(names, synthetic.split_instances(100, 0, (0.7, 0.2, 0.1)))
+
+
+def test_keypoints_match_independent_projection(dataset_dir):
+    """Stored crop keypoints == the instance's exact 3D keypoints projected and cropped."""
+    meta = json.loads((dataset_dir / "meta.json").read_text())
+    ann = _annotations(dataset_dir)
+    side = round(SCENE.render_scale * SIZE)
+    intr = geometry.Intrinsics.centered(
+        render.focal_to_fit(side, distance=SCENE.distance_range[0], fill=0.95), side, side)
+    family = get_family("chair")
+    schema = keypoints.get_schema("chair")
+    for i in (0, 4, 13):
+        inst = family.build(meta["instance_params"][int(ann["instance"][i])])
+        pix, _ = geometry.project_points(inst.keypoints, *ann["angles"][i], ann["distance"][i],
+                                         intr)
+        want = preprocess.crop_transform(ann["box"][i], SIZE).apply(pix)
+        np.testing.assert_allclose(ann["keypoints"][i], want, atol=2e-3)
+        dense3d, _ = keypoints.densify(schema, inst.keypoints)  # exact under perspective
+        dpix, _ = geometry.project_points(dense3d, *ann["angles"][i], ann["distance"][i], intr)
+        want = preprocess.crop_transform(ann["box"][i], SIZE).apply(dpix)
+        np.testing.assert_allclose(ann["dense_keypoints"][i], want, atol=2e-3)
+        # Visible points lie inside the crop box.
+        vis = ann["keypoint_visible"][i]
+        box_px = preprocess.crop_transform(ann["box"][i], SIZE).apply(ann["box"][i].reshape(2, 2))
+        inside = np.all((ann["keypoints"][i] >= box_px[0]) & (ann["keypoints"][i] <= box_px[1]), 1)
+        assert np.all(inside[vis])
+
+
+def test_deterministic_for_seed(dataset_dir, tmp_path):
+    again = _generate(tmp_path / "again")
+    a, b = _annotations(dataset_dir), _annotations(again)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    img_a = cv2.imread(str(dataset_dir / "images" / "000005.png"))
+    np.testing.assert_array_equal(img_a, cv2.imread(str(again / "images" / "000005.png")))
+    other = _annotations(_generate(tmp_path / "other", seed=4))
+    assert not np.allclose(a["angles"], other["angles"])
+
+
+def test_never_the_template(dataset_dir):
+    meta = json.loads((dataset_dir / "meta.json").read_text())
+    template = template_instance("chair").params
+    assert all(p != template for p in meta["instance_params"])
+
+
+def test_loader_batches_and_seeded_shuffle(dataset_dir):
+    ds = synthetic.load_synthetic(dataset_dir, "all")
+    batch = ds.batch([0, 3, 5])
+    validate_batch(batch)
+    assert batch["image"].dtype == np.float32 and batch["image"].shape == (3, SIZE, SIZE, 3)
+    assert 0.0 <= batch["image"].min() and batch["image"].max() <= 1.0
+    raw = cv2.cvtColor(cv2.imread(str(dataset_dir / "images" / "000003.png")), cv2.COLOR_BGR2RGB)
+    np.testing.assert_allclose(batch["image"][1], raw / 255.0, atol=1e-6)
+    epochs = [np.concatenate([b["instance"] for b in ds.iterate(4, seed=1, epochs=1,
+                                                                   drop_remainder=False)])
+              for _ in range(2)]
+    np.testing.assert_array_equal(epochs[0], epochs[1])
+    np.testing.assert_array_equal(np.sort(epochs[0]), np.sort(ds.annotations["instance"]))
+    first = [next(ds.iterate(4, seed=s))["angles"] for s in (1, 2)]
+    assert not np.array_equal(first[0], first[1])
+    cached = synthetic.load_synthetic(dataset_dir, "all", cache_images=True)
+    np.testing.assert_array_equal(cached.batch([0, 3, 5])["image"], batch["image"])
+    with pytest.raises(ValueError, match="split"):
+        synthetic.load_synthetic(dataset_dir, "training")
+
+
+def test_interrupted_run_resumes_to_the_same_set(dataset_dir, tmp_path, monkeypatch):
+    real = synthetic._render_chunk
+    calls = []
+
+    def failing(*args, **kw):
+        if len(calls) == 2:
+            raise KeyboardInterrupt("simulated crash")
+        calls.append(args[3])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(synthetic, "_render_chunk", failing)
+    root = tmp_path / "crash"
+    with pytest.raises(KeyboardInterrupt):
+        _generate(root)
+    assert not (root / "annotations.npz").exists()
+    with pytest.raises(FileNotFoundError, match="annotations.npz"):
+        synthetic.load_synthetic(root)
+    calls.clear()
+    monkeypatch.setattr(synthetic, "_render_chunk", lambda *a, **k: calls.append(a[3]) or
+                        real(*a, **k))
+    _generate(root)
+    assert calls == [6, 9, 12]  # only the 3 unfinished instances were rendered
+    a, b = _annotations(dataset_dir), _annotations(root)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_other_arguments_need_overwrite(tmp_path):
+    root = _generate(tmp_path / "x", num_images=3)
+    with pytest.raises(ValueError, match="num_images"):
+        _generate(root, num_images=4)
+    _generate(root, num_images=4, overwrite=True)
+    assert len(synthetic.load_synthetic(root, "all")) == 4
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_corrupt_annotation_names_file(tmp_path, damage):
+    root = _generate(tmp_path / damage, num_images=3)
+    path = root / "annotations.npz"
+    data = path.read_bytes()
+    path.write_bytes(b"not a zip file" if damage == "garbage" else data[: len(data) // 2])
+    with pytest.raises(ValueError, match=str(path)):
+        synthetic.load_synthetic(root, "all")
+
+
+def test_occluder_hides_keypoints(monkeypatch):
+    def left_half(rng, box, h, w, photos=None):
+        mask = np.zeros((h, w), bool)
+        mask[:, : w // 2] = True
+        return mask, np.zeros((h, w, 3), np.uint8)
+
+    monkeypatch.setattr(backgrounds, "random_occluder", left_half)
+    config = dataclasses.replace(SCENE, occluder_prob=1.0, truncation_prob=0.0, box_jitter=0.0)
+    inst = get_family("table").sample(np.random.default_rng(0))
+    side = 64
+    with render.Renderer(side, side, render.focal_to_fit(side, 2.2, fill=0.95),
+                         smooth=True) as r:
+        for seed in range(3):
+            view = synthetic.render_real_like(r, inst, SIZE, np.random.default_rng(seed),
+                                              config=config)
+            assert view["occluded"]
+            assert not view["keypoint_visible"][view["keypoints"][:, 0] < SIZE // 2].any()
+            assert not view["dense_visible"][view["dense_keypoints"][:, 0] < SIZE // 2].any()
+
+
+def test_viewpoint_distribution():
+    rng = np.random.default_rng(0)
+    views = np.array([synthetic.sample_viewpoint(rng)[0] for _ in range(3000)])
+    dists = np.array([synthetic.sample_viewpoint(rng)[1] for _ in range(200)])
+    assert views[:, 0].min() >= 0 and views[:, 0].max() < 360
+    assert np.histogram(views[:, 0], bins=4, range=(0, 360))[0].min() > 600
+    in_band = np.mean((views[:, 1] >= 0) & (views[:, 1] <= 30))
+    assert 0.8 < in_band < 0.97  # mostly 0-30 degrees, with tails
+    assert np.abs(views[:, 2]).max() <= 20 and abs(np.median(views[:, 2])) < 0.5
+    assert dists.min() >= SCENE.distance_range[0] and dists.max() <= SCENE.distance_range[1]
+
+
+def test_template_renders():
+    views = synthetic.render_template_views("chair", 3, SIZE)
+    validate_batch(views)
+    np.testing.assert_allclose(views["angles"], geometry.template_view_angles(3))
+    np.testing.assert_array_equal(views["instance"], 0)
+    assert views["image"][:, 0, 0].max() == 0.0  # clean black background
+    again = synthetic.render_template_views("chair", 3, SIZE)
+    np.testing.assert_array_equal(views["image"], again["image"])
+    pool = synthetic.random_template_renders("chair", 4, SIZE, np.random.default_rng(5))
+    np.testing.assert_allclose(pool["angles"],
+                               render.sample_random_views(np.random.default_rng(5), 4),
+                               atol=1e-4)
+
+
+def test_clean_instances():
+    batch = synthetic.render_clean_instances("sofa", 5, SIZE, np.random.default_rng(0),
+                                             views_per_instance=2)
+    validate_batch(batch)
+    np.testing.assert_array_equal(batch["instance"], [0, 0, 1, 1, 2])
+    assert batch["image"][:, 0, 0].max() == 0.0
+
+
+def test_photo_backgrounds(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        backgrounds.PhotoPool(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="no images"):
+        backgrounds.PhotoPool(tmp_path)
+    photo = np.zeros((40, 60, 3), np.uint8)
+    photo[..., 2] = 255  # pure red in BGR
+    cv2.imwrite(str(tmp_path / "red.png"), photo)
+    pool = backgrounds.PhotoPool(tmp_path)
+    img = pool.sample(np.random.default_rng(0), 16, 16)
+    np.testing.assert_allclose(img, np.broadcast_to([255.0, 0.0, 0.0], img.shape))
+    bg = backgrounds.random_background(np.random.default_rng(0), 16, 16, pool, kinds=["photo"])
+    assert bg.shape == (16, 16, 3) and bg.dtype == np.uint8
+    with pytest.raises(ValueError, match="photo"):
+        backgrounds.random_background(np.random.default_rng(0), 8, 8, kinds=["photo"])
+    with pytest.raises(ValueError, match="kinds"):
+        backgrounds.random_background(np.random.default_rng(0), 8, 8, kinds=["marble"])
+
+
+def test_make_data_entry_point(tmp_path):
+    from experiments.make_data import make_data
+
+    summary = make_data("bed", 4, SIZE, tmp_path / "bed", seed=1, views_per_instance=2,
+                        progress=False)
+    assert summary["num_instances"] == 2 and sum(summary["counts"].values()) == 4
+    ds = synthetic.load_synthetic(tmp_path / "bed", "all")
+    assert ds.category == "bed" and ds.batch([0])["keypoints"].shape == (1, 10, 2)
