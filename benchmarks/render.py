@@ -6,7 +6,8 @@ Cases (all at ``--size`` square, one reused EGL context, random views of
 ``render.sample_random_views``): an icosphere and a chair-like box mesh of ~20k faces each,
 exact single-sample depth (the default) against pyrender's 4x MSAA, the mesh converted on
 every call (no cache) against the cached conversion, and ``render_view`` (render + alpha-box
-crop + sparse/dense keypoint projection and depth visibility). Writes
+crop + sparse/dense keypoint projection and depth visibility), also on the project's
+procedural chair and sofa templates (``shapes``: 10^2-10^3 faces, the meshes actually rendered). Writes
 ``benchmarks/results/render.json``. Target: >= 200 colour + depth renders/s.
 """
 
@@ -20,9 +21,11 @@ import trimesh
 from absl import app, flags
 
 from benchmarks.harness import format_table, median_us, write_results
-from mvkp_jax import keypoints, render
+from mvkp_jax import keypoints, render, shapes
 
 FLAGS = flags.DEFINE_bool("quick", False, "fewer repeats (< 30 s)")
+ROUNDS = flags.DEFINE_integer("rounds", None, "interleaved rounds, best median kept "
+                              "(default 1 with --quick, else 5)")
 SIZE = flags.DEFINE_integer("size", 224, "square image size in pixels")
 
 
@@ -48,36 +51,49 @@ def chair_mesh(subdivisions: int = 4) -> tuple[trimesh.Trimesh, np.ndarray]:
 
 def main(argv: list[str]) -> None:
     del argv
-    timing = dict(warmup=5, repeat=50) if FLAGS.value else dict(warmup=10, repeat=300)
+    timing = dict(warmup=3, repeat=30) if FLAGS.value else dict(warmup=5, repeat=60)
+    rounds = ROUNDS.value or (1 if FLAGS.value else 5)
     size = SIZE.value
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
-    chair, chair_points = chair_mesh()
-    views = render.sample_random_views(np.random.default_rng(0), 64)
-    rows = []
-
-    def add(case: str, faces: int, fn) -> None:
-        counter = iter(range(10**9))
-        us = median_us(lambda: fn(views[next(counter) % len(views)]), **timing)
-        rows.append({"case": case, "faces": faces, "us": us, "per_s": 1e6 / us})
-
     cube = trimesh.creation.box((0.5, 0.5, 0.5))
-    load_before = os.getloadavg()[0]
-    with render.Renderer(size, size) as r:
-        add("colour+depth cube (fixed cost)", len(cube.faces), lambda v: r.render(cube, *v))
-        add("colour+depth icosphere", len(sphere.faces), lambda v: r.render(sphere, *v))
-        add("colour+depth chair", len(chair.faces), lambda v: r.render(chair, *v))
-        add("colour+depth chair, mesh converted every call", len(chair.faces),
-            lambda v: r.render(pyrender.Mesh.from_trimesh(chair), *v))
-        schema = keypoints.get_schema("chair")
-        add("render_view chair (crop + 140 keypoints)", len(chair.faces),
-            lambda v: render.render_view(r, chair, chair_points, schema, v, size))
-    with render.Renderer(size, size, msaa=True) as r:
-        add("colour+depth chair, pyrender 4x MSAA", len(chair.faces), lambda v: r.render(chair, *v))
+    chair, chair_points = chair_mesh()
+    schema = keypoints.get_schema("chair")
+    views = render.sample_random_views(np.random.default_rng(0), 64)
+    exact, msaa = render.Renderer(size, size), render.Renderer(size, size, msaa=True)
+    cases = [
+        ("colour+depth cube (fixed cost)", cube, lambda r, v: r.render(cube, *v)),
+        ("colour+depth icosphere", sphere, lambda r, v: r.render(sphere, *v)),
+        ("colour+depth chair", chair, lambda r, v: r.render(chair, *v)),
+        ("colour+depth chair, pyrender 4x MSAA", chair, lambda r, v: msaa.render(chair, *v)),
+        ("colour+depth chair, mesh converted every call", chair,
+         lambda r, v: r.render(pyrender.Mesh.from_trimesh(chair), *v)),
+        ("render_view chair (crop + 140 keypoints)", chair,
+         lambda r, v: render.render_view(r, chair, chair_points, schema, v, size)),
+    ]
+    for category in ("chair", "sofa"):  # the project's procedural templates
+        t = shapes.template_instance(category)
+        cases.append((f"colour+depth {category} template", t.mesh,
+                      lambda r, v, t=t: r.render(t.mesh, *v)))
+        cases.append((f"render_view {category} template", t.mesh,
+                      lambda r, v, t=t, c=category: render.render_view(
+                          r, t.mesh, t.keypoints, c, v, size)))
+    # The machine is shared and noisy: interleave the cases over rounds, keep each best median.
+    best = {name: float("inf") for name, _, _ in cases}
+    loads = [os.getloadavg()[0]]
+    for _ in range(rounds):
+        for name, _, fn in cases:
+            counter = iter(range(10**9))
+            us = median_us(lambda: fn(exact, views[next(counter) % len(views)]), **timing)
+            best[name] = min(best[name], us)
+        loads.append(os.getloadavg()[0])
+    exact.close()
+    msaa.close()
+    rows = [{"case": name, "faces": len(mesh.faces), "us": best[name], "per_s": 1e6 / best[name]}
+            for name, mesh, _ in cases]
     print(format_table(rows))
-    # The machine is shared: the load average says how much of it the renders had.
-    load = {"load_average_before": load_before, "load_average_after": os.getloadavg()[0]}
-    print(load)
-    path = write_results("render", rows, extra={"size": size, "quick": FLAGS.value, **load})
+    print(f"load average (2 cores shared with others) per round: {loads}")
+    path = write_results("render", rows, extra={"size": size, "rounds": rounds,
+                                                "load_average": loads})
     print(f"wrote {path}")
 
 

@@ -296,7 +296,7 @@ def visible_by_depth(
     (central differences, one-sided next to a jump: neighbours differing by more than
     ``max_step`` or background are a different surface). Measured against exact ray casting
     this beat both a plain 1-pixel test and a tolerance widened by the largest neighbour
-    step, which lets points on thin parts show through (benchmarks in the render tests).
+    step, which lets points on thin parts show through (tests/test_render.py).
 
     Args:
       points_cam_depth: (N,) depth along the optical axis (``geometry.project_points``).
