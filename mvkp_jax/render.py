@@ -169,7 +169,8 @@ class Renderer:
         """Render ``mesh`` (ShapeNet frame) from a viewpoint in degrees.
 
         Args:
-          mesh: the object; the same object is converted for pyrender only once.
+          mesh: the object; the same object is converted for pyrender only once (meshes
+        are taken as immutable: pass a new object after editing one in place).
           azimuth, elevation, tilt: the ``geometry`` convention, degrees.
           distance: camera distance from the origin.
           lights: (light, 4x4 pose) pairs replacing the default camera key light.

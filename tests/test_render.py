@@ -244,3 +244,12 @@ def test_lights_and_background(renderer):
     # Per-call settings do not leak into the next call.
     renderer.render(mesh, 40.0, 20.0, 0.0, ambient=1.0, bg_color=(0.0, 1.0, 0.0))
     np.testing.assert_array_equal(renderer.render(mesh, 40.0, 20.0, 0.0).color, default.color)
+
+
+def test_scene_renders_like_its_concatenation(renderer):
+    a, b = box((-0.3, -0.3, -0.3), (0.0, 0.0, 0.0)), box((0.0, 0.0, 0.0), (0.2, 0.3, 0.1))
+    scene = trimesh.Scene([a, b])
+    as_scene = renderer.render(scene, 50.0, 20.0, 0.0)
+    joined = renderer.render(trimesh.util.concatenate([a, b]), 50.0, 20.0, 0.0)
+    np.testing.assert_array_equal(as_scene.mask, joined.mask)
+    np.testing.assert_allclose(as_scene.depth, joined.depth, atol=1e-6)
