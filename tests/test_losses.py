@@ -19,11 +19,12 @@ STRIDE = 4.0
 
 # ----------------------------------------------------------------- NumPy references
 def np_sample(desc: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Bilinear, edge-replicated sample of desc (h, w, d) at pixel points xy (P, 2)."""
+    """Bilinear, edge-replicated, re-normalised sample of desc (h, w, d) at pixels xy (P, 2)."""
     uv = xy / STRIDE - 0.5
     coords = np.stack([uv[:, 1], uv[:, 0]])
-    return np.stack([ndimage.map_coordinates(desc[..., c], coords, order=1, mode="nearest")
-                     for c in range(desc.shape[-1])], axis=-1)
+    f = np.stack([ndimage.map_coordinates(desc[..., c], coords, order=1, mode="nearest")
+                  for c in range(desc.shape[-1])], axis=-1)
+    return f / np.linalg.norm(f, axis=-1, keepdims=True)
 
 
 def np_contrastive(desc1, desc2, p1, p2, valid, targets, hard, *, margin, form, radius=4.0):
@@ -85,7 +86,7 @@ def np_infonce(desc1, desc2, p1, p2, valid, temperature, radius):
     return np.mean(vals)
 
 
-def _random_case(seed, b=2, h=5, w=6, d=3, p=4):
+def _random_case(seed, b=2, h=5, w=6, d=5, p=4):
     rng = np.random.default_rng(seed)
     desc1 = rng.normal(size=(b, h, w, d)).astype(np.float32) * 0.5
     desc2 = rng.normal(size=(b, h, w, d)).astype(np.float32) * 0.5

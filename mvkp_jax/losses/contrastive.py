@@ -7,7 +7,8 @@ loss with the same signature works too)::
 
     desc1, desc2: (B, h, w, d) descriptor maps of image 1 and image 2.
     points1, points2: (B, P, 2) corresponding points (x, y) in input-image pixels (pixel
-      centres at +0.5); feature-map coordinates are ``xy / stride - 0.5``.
+      centres at +0.5); feature-map coordinates are ``xy / stride - 0.5``. Descriptors are
+      sampled bilinearly and re-normalised (``correspondence.sample_descriptors``).
     valid: (B, P) bool, the pair is visible in both images (padding rows are False).
     key: PRNG key for the random negatives (ignored by deterministic losses).
     stride: input pixels per feature cell.
@@ -22,6 +23,8 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+
+from mvkp_jax.correspondence import keypoints_to_grid, sample_descriptors
 
 Aux = dict[str, jax.Array]
 
@@ -41,28 +44,13 @@ def check_inputs(desc1, desc2, points1, points2, valid) -> None:
         raise ValueError(f"valid must be {points1.shape[:2]} bool; got {valid.shape}")
 
 
-def feature_coords(xy: jax.Array, stride: float) -> jax.Array:
-    """Input pixels (x, y) -> feature-map coordinates, cell centres at integers: (..., 2)."""
-    return xy / stride - 0.5
-
-
-def _bilinear(desc: jax.Array, uv: jax.Array) -> jax.Array:
-    """Bilinear sample of desc (h, w, d) at feature coords uv (P, 2), border clamped: (P, d)."""
-    h, w = desc.shape[:2]
-    u = jnp.clip(uv[:, 0], 0.0, w - 1.0)
-    v = jnp.clip(uv[:, 1], 0.0, h - 1.0)
-    x0 = jnp.floor(u).astype(jnp.int32)
-    y0 = jnp.floor(v).astype(jnp.int32)
-    x1, y1 = jnp.minimum(x0 + 1, w - 1), jnp.minimum(y0 + 1, h - 1)
-    wx, wy = (u - x0)[:, None], (v - y0)[:, None]
-    top = desc[y0, x0] * (1 - wx) + desc[y0, x1] * wx
-    bottom = desc[y1, x0] * (1 - wx) + desc[y1, x1] * wx
-    return top * (1 - wy) + bottom * wy
-
-
 def sample_points(desc: jax.Array, xy: jax.Array, stride: float) -> jax.Array:
-    """Descriptors at pixel points: desc (B, h, w, d), xy (B, P, 2) -> (B, P, d)."""
-    return jax.vmap(_bilinear)(desc, feature_coords(xy, stride))
+    """Unit-norm bilinear descriptors at pixel points: desc (B, h, w, d), xy (B, P, 2) -> (B, P, d).
+
+    ``correspondence.sample_descriptors`` per image (border clamped, re-normalised), so the
+    loss sees the same keypoint descriptors as the correspondence maps.
+    """
+    return jax.vmap(lambda m, p: sample_descriptors(m, p, stride))(desc, xy)
 
 
 def cell_centres(h: int, w: int) -> jax.Array:
@@ -146,7 +134,7 @@ def _contrastive(desc1, desc2, points1, points2, valid, key, *, stride, margin,
     n_hard_max = jnp.floor(hard_fraction * valid.sum(-1, keepdims=True))
     nearest = nearest_cells(f1, desc2)
     cells = cell_centres(h, w)
-    offset = cells[nearest] - feature_coords(points2, stride)
+    offset = cells[nearest] - keypoints_to_grid(points2, stride)
     far_enough = (offset ** 2).sum(-1) > hard_min_cells ** 2
     use_hard = valid & (_rank_of(order) < n_hard_max) & far_enough
     hard_desc = jnp.take_along_axis(desc2.reshape(b, h * w, d), nearest[..., None], axis=1)
@@ -214,7 +202,7 @@ def contrastive_paper_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Arra
 
 def _far_cells(points2: jax.Array, stride: float, h: int, w: int, radius: float) -> jax.Array:
     """(B, P, h * w) bool: the cell lies more than ``radius`` cells from the true match."""
-    offset = cell_centres(h, w)[None, None] - feature_coords(points2, stride)[..., None, :]
+    offset = cell_centres(h, w)[None, None] - keypoints_to_grid(points2, stride)[..., None, :]
     return (offset ** 2).sum(-1) > radius ** 2
 
 
