@@ -1,5 +1,6 @@
 """Procedural chairs: four-legged (round/square/tapered, splayed) or pedestal chairs with
-solid, arched, upholstered, slatted or railed backs, optional arms, cushion and stretchers.
+solid, arched, tapered, upholstered, slatted or railed backs, optional arms, cushion and
+stretchers.
 
 Working units are metres before normalisation; floor at y = 0, seat front toward +x.
 Keypoints (METHOD.md section 4): feet 0-3 (front-left, front-right, back-right,
@@ -17,14 +18,16 @@ from mvkp_jax.shapes import materials, parts
 from mvkp_jax.shapes.instance import ShapeInstance, finalize
 
 LEG_STYLES = ("round", "square", "tapered_round", "tapered_square", "pedestal")
-BACK_STYLES = ("solid", "arched", "upholstered", "slats_vertical", "slats_horizontal")
+BACK_STYLES = ("solid", "arched", "tapered", "upholstered", "slats_vertical",
+               "slats_horizontal")
 
 TEMPLATE_PARAMS: dict[str, Any] = {
     "seat_width": 0.44, "seat_depth": 0.42, "seat_height": 0.45, "seat_thickness": 0.04,
     "leg_style": "square", "leg_radius": 0.02, "leg_taper": 1.0, "leg_inset": 0.0,
     "splay_front": 0.01, "splay_back": 0.07, "splay_side": 0.02, "stretchers": False,
     "back_height": 0.40, "back_style": "solid", "back_thickness": 0.03, "recline": 0.05,
-    "arch": 0.0, "slats": 0, "post_size": 0.03, "arms": False, "arm_height": 0.22,
+    "arch": 0.0, "back_taper": 1.0, "slats": 0, "post_size": 0.03, "arms": False,
+    "arm_height": 0.22,
     "cushion": False, "cushion_thickness": 0.0, "pedestal_reach": 0.0,
     "frame_color": [0.45, 0.3, 0.18, 1.0], "seat_color": [0.45, 0.3, 0.18, 1.0],
     "back_color": [0.45, 0.3, 0.18, 1.0], "cushion_color": [0.6, 0.6, 0.6, 1.0],
@@ -35,7 +38,7 @@ def sample_params(rng: np.random.Generator) -> dict[str, Any]:
     """Draw one chair's parameters (plain Python values, JSON-serialisable)."""
     u = rng.uniform
     leg_style = str(rng.choice(LEG_STYLES, p=[0.28, 0.25, 0.15, 0.17, 0.15]))
-    back_style = str(rng.choice(BACK_STYLES, p=[0.25, 0.15, 0.2, 0.25, 0.15]))
+    back_style = str(rng.choice(BACK_STYLES, p=[0.2, 0.13, 0.12, 0.2, 0.22, 0.13]))
     splayed = leg_style != "pedestal" and rng.random() < 0.4
     frame_mat, frame = materials.random_finish(rng, ("wood", "metal", "paint"), (0.6, 0.2, 0.2))
     upholstered = back_style == "upholstered" or rng.random() < 0.35
@@ -55,6 +58,7 @@ def sample_params(rng: np.random.Generator) -> dict[str, Any]:
         "back_height": u(0.26, 0.58), "back_style": back_style,
         "back_thickness": u(0.05, 0.10) if back_style == "upholstered" else u(0.015, 0.04),
         "recline": u(0.0, 0.12), "arch": u(0.03, 0.12) if back_style == "arched" else 0.0,
+        "back_taper": u(0.6, 0.92) if back_style == "tapered" else 1.0,
         "slats": int(rng.integers(2, 7)) if back_style.startswith("slats") else 0,
         "post_size": u(0.02, 0.045), "arms": bool(rng.random() < 0.25),
         "arm_height": u(0.17, 0.27), "cushion": bool(not upholstered and rng.random() < 0.4),
@@ -120,6 +124,11 @@ def _back(p: dict[str, Any], y0: float) -> tuple[list, np.ndarray]:
     corners = np.array([[xm, top, w / 2], [xm, top, -w / 2]])
     if style == "solid":
         return [parts.box([xb, y0, -w / 2], [xb + bt, top, w / 2], col, rng)], corners
+    if style == "tapered":  # narrower at the top
+        wt = w * p["back_taper"]
+        poly = [[-w / 2, y0], [w / 2, y0], [wt / 2, top], [-wt / 2, top]]
+        corners[:, 2] *= p["back_taper"]
+        return [parts.prism_x(poly, xb, xb + bt, col, rng)], corners
     if style == "arched":
         poly = parts.arch_polygon(w / 2, y0, top, top + p["arch"])
         return [parts.prism_x(poly, xb, xb + bt, col, rng)], corners

@@ -1,5 +1,6 @@
 """Procedural tables: rectangular, round or oval tops of varied thickness on four legs
-(round/square/tapered, optional apron and shelf), two trestles, or a pedestal.
+(round/square/tapered, optional apron and shelf), two trestles, a pedestal or two slab
+sides.
 
 Working units are metres; floor at y = 0, front toward +x, length along z. Keypoints
 (METHOD.md section 4, left = +z): top corners 0 lower_left (+x, +z), 1 upper_left
@@ -17,7 +18,7 @@ from mvkp_jax.shapes import materials, parts
 from mvkp_jax.shapes.instance import ShapeInstance, finalize
 
 TOP_SHAPES = ("rectangular", "round", "oval")
-SUPPORTS = ("legs", "trestle", "pedestal")
+SUPPORTS = ("legs", "trestle", "pedestal", "panels")
 LEG_STYLES = ("round", "square", "tapered_round", "tapered_square")
 # (sx, sz) for keypoint order lower_left, upper_left, upper_right, lower_right.
 CORNER_SIGNS = ((1, 1), (-1, 1), (-1, -1), (1, -1))
@@ -26,7 +27,8 @@ TEMPLATE_PARAMS: dict[str, Any] = {
     "top_shape": "rectangular", "length": 1.2, "depth_ratio": 0.585, "height": 0.5,
     "top_thickness": 0.04, "support": "legs", "leg_style": "square", "leg_radius": 0.025,
     "leg_taper": 1.0, "leg_inset": 0.0, "apron": True, "apron_height": 0.08, "shelf": False,
-    "trestle_width": 0.06, "pedestal_reach": 0.0,
+    "trestle_width": 0.06, "pedestal_reach": 0.0, "panel_thickness": 0.03,
+    "modesty_panel": False,
     "top_color": [0.5, 0.33, 0.2, 1.0], "leg_color": [0.45, 0.3, 0.18, 1.0],
 }
 
@@ -35,7 +37,7 @@ def sample_params(rng: np.random.Generator) -> dict[str, Any]:
     """Draw one table's parameters (plain Python values)."""
     u = rng.uniform
     top_shape = str(rng.choice(TOP_SHAPES, p=[0.6, 0.2, 0.2]))
-    support = str(rng.choice(SUPPORTS, p=[0.65, 0.15, 0.2]))
+    support = str(rng.choice(SUPPORTS, p=[0.55, 0.12, 0.18, 0.15]))
     coffee = rng.random() < 0.25
     length = u(0.6, 1.2) if top_shape == "round" or support == "pedestal" else u(0.7, 2.0)
     ratio = 1.0 if top_shape == "round" else u(0.45, 0.9)
@@ -51,6 +53,7 @@ def sample_params(rng: np.random.Generator) -> dict[str, Any]:
         "leg_inset": u(0.0, 0.12), "apron": bool(top_shape == "rectangular" and rng.random() < 0.5),
         "apron_height": u(0.04, 0.12), "shelf": bool(coffee and rng.random() < 0.4),
         "trestle_width": u(0.04, 0.1), "pedestal_reach": u(0.2, 0.35),
+        "panel_thickness": u(0.02, 0.06), "modesty_panel": bool(rng.random() < 0.5),
         "top_material": top_mat, "top_color": top.tolist(), "leg_color": legs.tolist(),
     }
 
@@ -110,6 +113,16 @@ def _legs(p: dict[str, Any], hx: float, hz: float, y_under: float) -> tuple[list
                                  [0.25 * fx, y_under + 0.005, z + tw / 2 - 0.005], col, rng))
         out.append(parts.box([-0.04, 0.45 * y_under, -zs], [0.04, 0.45 * y_under + 0.08, zs],
                              col, rng))
+        feet = [np.array([sx * fx, 0.0, sz * zs]) for sx, sz in CORNER_SIGNS]
+        return out, np.array(feet)
+    if p["support"] == "panels":
+        fx, zs, pt = hx - 0.5 * p["leg_inset"], hz - 0.5 * p["leg_inset"], p["panel_thickness"]
+        for sz in (1, -1):
+            out.append(parts.box([-fx, 0.0, min(sz * zs, sz * (zs - pt))],
+                                 [fx, y_under + 0.005, max(sz * zs, sz * (zs - pt))], col, rng))
+        if p["modesty_panel"]:
+            out.append(parts.box([-0.6 * fx - 0.02, 0.5 * y_under, -zs + pt - 0.005],
+                                 [-0.6 * fx, y_under + 0.003, zs - pt + 0.005], col, rng))
         feet = [np.array([sx * fx, 0.0, sz * zs]) for sx, sz in CORNER_SIGNS]
         return out, np.array(feet)
     reach = min(p["pedestal_reach"], 0.9 * min(hx, hz) * np.sqrt(2))
