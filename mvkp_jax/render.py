@@ -42,6 +42,19 @@ def focal_to_fit(size: int, distance: float = DEFAULT_DISTANCE, radius: float = 
     return fill * (size / 2.0) * np.sqrt(distance**2 - radius**2) / radius
 
 
+def _bake_texture(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Textured mesh -> a copy with the texture sampled into vertex colours.
+
+    pyrender uploads textures with ``glGenTextures``, whose PyOpenGL 3.1.0 wrapper (the
+    version pyrender 0.1.45 pins) fails on Python 3.13's ctypes; vertex colours avoid it.
+    """
+    if mesh.visual.kind != "texture":
+        return mesh
+    baked = mesh.copy()
+    baked.visual = mesh.visual.to_color()
+    return baked
+
+
 @dataclasses.dataclass
 class RenderOutput:
     """One render: color (H, W, 3) uint8, depth (H, W) float32 (0 = background),
@@ -122,11 +135,12 @@ class Renderer:
         if isinstance(mesh, trimesh.Scene):
             parts = list(mesh.dump())
         elif isinstance(mesh, trimesh.Trimesh):
-            parts = mesh
+            parts = [mesh]
         else:
             raise TypeError(f"mesh must be a trimesh.Trimesh, trimesh.Scene or pyrender.Mesh; "
                             f"got {type(mesh).__name__}")
-        converted = pyrender.Mesh.from_trimesh(parts, smooth=self.smooth)
+        converted = pyrender.Mesh.from_trimesh([_bake_texture(p) for p in parts],
+                                               smooth=self.smooth)
         if len(self._cache) >= self._cache_size:
             self._cache.pop(next(iter(self._cache)))
         # Keeping the source object alive keeps its id from being reused by another mesh.

@@ -1,11 +1,12 @@
 """Tests for mvkp_jax.render: camera parity with geometry, exact depth, tilt sign, visibility."""
 
+import cv2
 import numpy as np
 import pyrender
 import pytest
 import trimesh
 
-from mvkp_jax import geometry, keypoints as kp, render
+from mvkp_jax import geometry, keypoints as kp, render, templates
 
 SIZE = 128
 
@@ -253,3 +254,19 @@ def test_scene_renders_like_its_concatenation(renderer):
     joined = renderer.render(trimesh.util.concatenate([a, b]), 50.0, 20.0, 0.0)
     np.testing.assert_array_equal(as_scene.mask, joined.mask)
     np.testing.assert_allclose(as_scene.depth, joined.depth, atol=1e-6)
+
+
+def test_textured_obj_renders_with_baked_colours(renderer, tmp_path):
+    (tmp_path / "images").mkdir()
+    tex = np.zeros((8, 8, 3), np.uint8)
+    tex[:, :4], tex[:, 4:] = (0, 0, 255), (0, 255, 0)  # BGR: red left, green right
+    cv2.imwrite(str(tmp_path / "images" / "tex.png"), tex)
+    (tmp_path / "model.mtl").write_text("newmtl t\nKd 1 1 1\nmap_Kd images/tex.png\n")
+    (tmp_path / "model.obj").write_text(
+        "mtllib model.mtl\nv 0 -0.3 -0.3\nv 0 -0.3 0.3\nv 0 0.3 0.3\nv 0 0.3 -0.3\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl t\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    mesh = templates.load_shapenet_model(tmp_path)
+    out = renderer.render(mesh, 180.0, 0.0, 0.0, lights=[], ambient=1.0)  # faces -x
+    rgb = out.color[out.mask].astype(int)
+    assert out.mask.sum() > 100
+    assert (rgb[:, 0] > rgb[:, 1] + 50).any() and (rgb[:, 1] > rgb[:, 0] + 50).any()
