@@ -49,10 +49,15 @@ def reference64(q: np.ndarray, kd: np.ndarray, temperature: float) -> np.ndarray
 
 
 def gemm_rate_flops(n: int = 2048, repeat: int = 10) -> float:
-    """Float32 FLOP/s of a large square JAX matmul on this machine, now."""
+    """Float32 FLOP/s of a large square JAX matmul: the fastest of ``repeat`` calls.
+
+    The fastest call, not the median: the floor is what the machine can do, and other
+    processes on a shared machine only ever slow a call down.
+    """
     a = jnp.asarray(np.random.default_rng(1).standard_normal((n, n)), jnp.float32)
     mm = jax.jit(jnp.matmul)
-    us = median_us(lambda: mm(a, a).block_until_ready(), warmup=2, repeat=repeat)
+    mm(a, a).block_until_ready()
+    us = min(timed_once_us(lambda: mm(a, a).block_until_ready()) for _ in range(repeat))
     return 2.0 * n ** 3 / (us * 1e-6)
 
 

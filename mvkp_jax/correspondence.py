@@ -24,6 +24,16 @@ Variants of one map (descriptors unit norm, so s = <L1(x_k), L2(i, j)> lies in [
 
 Invisible template keypoints (``keypoint_mask`` False) give all-zero maps.
 
+Performance (``benchmarks/correspondence.py``; 2-vCPU Xeon, XLA CPU of jax 0.12). The fast
+path costs about one GEMM: the fused relu/softmax adds ~5% at B=1, 56x56, d=128, where the vmap
+reference path is 2.4x slower. The GEMM itself, (B*h*w, d) x (d, 30), runs on ONE core at ~100
+GFLOP/s whichever XLA backend does it (default YNNPACK, Eigen, XNNPACK or oneDNN via the
+``xla_cpu_experimental_*_fusion_type`` options: all within 10%, and splitting it into
+independent pieces does not make XLA run them concurrently), whereas MKL in PyTorch uses both
+cores at ~280 GFLOP/s; so no XLA flag is set by this package. bfloat16 inputs with float32
+accumulation were measured and not offered: 1.2% relative map error at T = 0.05 (2.7e-4
+absolute) and slower on this CPU.
+
 NaN policy. Shapes are checked at trace time (``ValueError`` naming the argument). Values are not
 checked inside the compiled functions, which would add a host callback (``jax.debug``) or a
 ``checkify`` error state to every call; instead ``check_finite`` is a host-side check the
@@ -294,7 +304,7 @@ def correspondence_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
 
     One GEMM of the (B*h*w, d) query matrix against the (d, m*N) stacked keypoint matrix
     (channels zero-padded to a multiple of 16), then relu and a softmax over the spatial axis
-    in the output's NHWC layout, which XLA CPU compiles into a single fused kernel. For a
+    in the output's NHWC layout, which XLA CPU compiles into one YNNPACK fusion. For a
     concrete temperature >= 1/64 the softmax subtracts the logit bound 1 / T instead of the
     per-map max (see ``_softmax_shift``), which assumes unit-norm descriptors (scores <=
     1 + 88 T stay finite). Equal to ``correspondence_maps_reference`` to float32 rounding.

@@ -44,6 +44,9 @@ def main(in_path: str, out_path: str, args_path: str) -> None:
     out = {}
     with np.load(in_path) as data, torch.inference_mode():
         cases = sorted(int(k[2:]) for k in data.files if k.startswith("q_"))
+        for i in cases:   # first touch of every shape (allocator, thread pool) before timing
+            maps(torch.from_numpy(data[f"q_{i}"]), torch.from_numpy(data[f"kd_{i}"]),
+                 args["temperature"])
         for i in cases:
             q = torch.from_numpy(data[f"q_{i}"])
             kd = torch.from_numpy(data[f"kd_{i}"])
