@@ -59,6 +59,7 @@ def test_authors_sizes_give_their_flatten_width():
 
 def test_pose_inception_branch_layout():
     block = _abstract_net(20).corr[0]
+    assert isinstance(block, PoseInception)
     assert [layer.conv.kernel.shape[:2] for layer in block.b3] == [(1, 1), (3, 3), (3, 3)]
     assert [layer.conv.kernel.shape[:2] for layer in block.b2] == [(1, 1), (3, 3)]
     assert block.b1.conv.kernel.shape[:2] == (1, 1) and block.b4.conv.kernel.shape[:2] == (1, 1)
