@@ -107,7 +107,8 @@ def main() -> None:
     args = parser.parse_args()
     rounds = args.rounds or (1 if args.quick else 3)
     timing = dict(warmup=3, repeat=15) if args.quick else dict(warmup=5, repeat=60)
-    threads = os.cpu_count() or 1
+    # The cores this process may run on (``taskset`` narrows them); torch gets as many threads.
+    threads = len(os.sched_getaffinity(0))
     temperature = corr.DEFAULT_TEMPERATURE
     cases = [(b, s, d) for b in (1, 8) for s in (28, 56) for d in (64, 128)]
     inputs = [make_inputs(*c, seed=k) for k, c in enumerate(cases)]
