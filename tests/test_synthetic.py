@@ -257,3 +257,27 @@ def test_make_data_entry_point(tmp_path):
     assert summary["num_instances"] == 2 and sum(summary["counts"].values()) == 4
     ds = synthetic.load_synthetic(tmp_path / "bed", "all")
     assert ds.category == "bed" and ds.batch([0])["keypoints"].shape == (1, 10, 2)
+
+
+def test_truncated_crop_hides_points_outside_and_zero_pads():
+    config = dataclasses.replace(SCENE, occluder_prob=0.0, truncation_prob=1.0)
+    inst = get_family("chair").sample(np.random.default_rng(1))
+    side = 64
+    hidden = 0
+    with render.Renderer(side, side, render.focal_to_fit(side, 2.2, fill=0.95),
+                         smooth=True) as r:
+        for seed in range(4):
+            view = synthetic.render_real_like(r, inst, SIZE, np.random.default_rng(seed),
+                                              config=config)
+            assert view["truncated"]
+            (x1, y1), (x2, y2) = preprocess.crop_transform(view["box"], SIZE).apply(
+                view["box"].reshape(2, 2))
+            kp = view["keypoints"]
+            outside = (kp[:, 0] < x1) | (kp[:, 0] >= x2) | (kp[:, 1] < y1) | (kp[:, 1] >= y2)
+            assert not view["keypoint_visible"][outside].any()
+            hidden += int(outside.sum())
+            centres = np.arange(SIZE) + 0.5
+            pad = ((centres < y1) | (centres >= y2))[:, None] | ((centres < x1) |
+                                                                 (centres >= x2))[None]
+            assert (view["image"][pad] == 0).all()
+    assert hidden > 0  # truncation did cut keypoints off
