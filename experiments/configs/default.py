@@ -57,6 +57,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.descriptor.learning_rate = 1e-3
     c.descriptor.weight_decay = 0.0
     c.descriptor.schedule = "cosine"
+    c.descriptor.schedule_kwargs = ml_collections.ConfigDict()
     c.descriptor.loss = "contrastive"
     c.descriptor.loss_kwargs = ml_collections.ConfigDict(
         {"margin": 1.0, "hard_fraction": 0.5, "hard_min_cells": 4.0})
@@ -70,6 +71,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.pose.learning_rate = 1e-3
     c.pose.weight_decay = 1e-4
     c.pose.schedule = "cosine"
+    c.pose.schedule_kwargs = ml_collections.ConfigDict()
     c.pose.loss = "render_for_cnn"
     c.pose.loss_weights = (1.0, 0.5, 0.5)
     c.pose.finetune_encoder = False

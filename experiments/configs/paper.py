@@ -17,7 +17,8 @@ def get_config():
     c.descriptor.batch_size = 12
     c.descriptor.learning_rate = 9e-5
     c.descriptor.schedule = "step"
-    c.descriptor.schedule_kwargs = {"every": 20_000, "factor": 0.1}
+    c.descriptor.schedule_kwargs.every = 20_000
+    c.descriptor.schedule_kwargs.factor = 0.1
     c.pose.steps = 60_000
     c.pose.batch_size = 8
     c.pose.learning_rate = 1e-3

@@ -34,6 +34,13 @@ class LoopConfig:
     progress: bool = True
 
 
+def scalars_only(values: Mapping[str, Any]) -> dict[str, float]:
+    """The real-number entries of a metrics dict, as floats (curves and lists dropped)."""
+    return {k: float(v) for k, v in values.items()
+            if isinstance(v, (int, float, np.integer, np.floating))
+            or (isinstance(v, (np.ndarray, jax.Array)) and np.ndim(v) == 0)}
+
+
 def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState, dict], Any],
              batch_fn: Callable[[int], dict], loop: LoopConfig, checkpointer: Checkpointer,
              writer: MetricWriter, meta: Mapping[str, Any],
@@ -61,12 +68,10 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
     def evaluate(step_: int, st: TrainState) -> None:
         if eval_fn is None:
             return
-        result = dict(eval_fn(st))
-        writer.write_scalars(step_, {f"val_{k}": v for k, v in result.items()
-                                     if np.ndim(v) == 0}, stage=stage)
-        logging.info("%s step %d eval: %s", stage, step_, {k: round(float(v), 4)
-                                                           for k, v in result.items()
-                                                           if np.ndim(v) == 0})
+        result = scalars_only(eval_fn(st))
+        writer.write_scalars(step_, {f"val_{k}": v for k, v in result.items()}, stage=stage)
+        logging.info("%s step %d eval: %s", stage, step_,
+                     {k: round(v, 4) for k, v in result.items()})
         if loop.best_metric is not None:
             if loop.best_metric not in result:
                 raise KeyError(f"best_metric {loop.best_metric!r} not in eval results "
@@ -91,7 +96,7 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
             bar.update(1)
             if step % loop.log_every == 0 or step == loop.num_steps:
                 now = time.perf_counter()
-                scalars = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
+                scalars = scalars_only(metrics)
                 scalars["steps_per_s"] = (step - n_last) / max(now - t_last, 1e-9)
                 t_last, n_last = now, step
                 writer.write_scalars(step, scalars, stage=stage)

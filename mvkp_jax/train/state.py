@@ -61,7 +61,8 @@ def make_train_step(*, graphdef: nnx.GraphDef, tx: optax.GradientTransformation,
         key = jax.random.fold_in(state.rng, state.step)
 
         def objective(params):
-            model = nnx.merge(graphdef, params, state.rest)
+            # copy=True: fresh Variables at this (grad) trace level, so BatchNorm may update.
+            model = nnx.merge(graphdef, params, state.rest, copy=True)
             loss, aux = loss_fn(model, batch, key)
             _, _, new_rest = nnx.split(model, nnx.Param, ...)
             return loss, (aux, new_rest)

@@ -1,0 +1,62 @@
+"""`make demo`: the quick end-to-end experiment on the embedded chair data.
+
+Renders the chair template's m views and random views with projected keypoints, generates a
+small real-like chair set (contact sheet), trains stage 1 and stage 2 with the ``quick``
+config, evaluates on held-out instances and prints the headline numbers and the report path.
+
+  python -m experiments.demo --workdir=runs/demo
+"""
+
+from pathlib import Path
+
+import numpy as np
+from absl import app, flags
+
+from experiments.configs import quick
+from mvkp_jax import pipeline, plots
+from mvkp_jax.data.sources import prepare_data
+
+_WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Where the demo writes everything.")
+
+
+def contact_sheets(config, workdir: Path) -> list[Path]:
+    """Template views, random template renders and real-like training images, keypoints on."""
+    data = prepare_data(config, workdir)
+    out = workdir / "report"
+    views, pool = data.template_views, data.template_pool
+    train = data.train.batch(np.arange(min(24, len(data.train))))
+    sheets = [
+        plots.image_grid(list(views["image"]), out / "template_views.png",
+                         points=list(views["keypoints"]), visible=list(views["keypoint_visible"]),
+                         titles=[f"view {a:.0f},{e:.0f},{t:.0f}" for a, e, t in views["angles"]],
+                         suptitle="the m fixed template views (sparse keypoints)"),
+        plots.image_grid(list(pool["image"][:16]), out / "template_random_views.png",
+                         points=list(pool["dense_keypoints"][:16]),
+                         visible=list(pool["dense_visible"][:16]),
+                         suptitle="random template renders (dense skeleton points)"),
+        plots.image_grid(list(train["image"]), out / "train_images.png",
+                         points=list(train["keypoints"]), visible=list(train["keypoint_visible"]),
+                         suptitle="real-like training images (held-out instances are never "
+                                  "shown in training)"),
+    ]
+    return sheets
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    workdir = Path(_WORKDIR.value).resolve()
+    config = quick.get_config()
+    sheets = contact_sheets(config, workdir)
+    report = pipeline.train_and_evaluate(config, workdir)
+    m = report["per_class"][config.category]
+    print("\n" + report["markdown"])
+    print(f"headline ({config.category}, held-out instances): MedErr {m['med_err']:.1f} deg, "
+          f"Acc_pi/6 {m['acc_pi_6']:.3f}")
+    print(f"report: {workdir / 'report' / 'report.md'}")
+    print("pictures: " + ", ".join(str(p) for p in sheets + [workdir / p for p in
+                                                            report["plots"]]))
+
+
+if __name__ == "__main__":
+    app.run(main)

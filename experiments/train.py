@@ -1,0 +1,29 @@
+"""Train (and evaluate) one experiment.
+
+  python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/quick
+  python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/q5 \
+      --config.model.num_views=5
+
+Re-running the same command resumes from the last checkpoint of the unfinished stage.
+"""
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from mvkp_jax import pipeline
+
+_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/default.py",
+                                          "Experiment config file.", lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for data, checkpoints and reports.",
+                               required=True)
+_EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split after training.")
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value)
+
+
+if __name__ == "__main__":
+    app.run(main)

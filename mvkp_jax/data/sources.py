@@ -1,0 +1,159 @@
+"""Everything an experiment trains and evaluates on, from one config section.
+
+``prepare_data(config, workdir)`` gives an ``ExperimentData``: the train/val/test images (the
+embedded synthetic set, generated on first use and cached, or a real dataset with
+``data.source`` / ``data.root``), the template renders for stage 1 (random views of the ONE
+template model) and the m fixed template views for stage 2, plus clean renders of other
+instances in the "D" regime. The template views are written to ``<workdir>/templates.npz``:
+inference reads them from there and needs no renderer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+
+import ml_collections
+import numpy as np
+from absl import logging
+
+from mvkp_jax import geometry
+from mvkp_jax.data import synthetic
+from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset
+
+REGIMES = ("N", "D")
+
+
+def _cached_npz(path: Path, make) -> dict[str, np.ndarray]:
+    """Load ``path`` or compute ``make()`` and save it there atomically."""
+    if path.exists():
+        try:
+            with np.load(path) as f:
+                return {k: f[k] for k in f.files}
+        except (OSError, ValueError) as err:
+            logging.warning("re-rendering %s: unreadable (%s)", path, err)
+    arrays = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return arrays
+
+
+@dataclasses.dataclass
+class ExperimentData:
+    """Datasets (``sampling.Dataset``) and template renders of one experiment."""
+
+    train: Dataset
+    val: Dataset
+    test: Dataset
+    template_pool: dict[str, np.ndarray]   # random template renders (stage 1)
+    template_views: dict[str, np.ndarray]  # the m fixed views (stage 2)
+    clean: Dataset | None = None           # "D" regime renders of other instances
+
+    def descriptor_images(self) -> Dataset:
+        """Images paired with template renders in stage 1."""
+        return self.train if self.clean is None else ConcatDataset([self.train, self.clean])
+
+    def pose_images(self) -> Dataset:
+        """Images with pose labels for stage 2 and the baseline."""
+        return self.descriptor_images()
+
+    def descriptor_eval_pairs(self, *, seed: int, max_pairs: int = 64) -> dict[str, np.ndarray]:
+        """Held-out (val image, template render) pairs for PCK of nearest-neighbour matches."""
+        from mvkp_jax.train.descriptor import make_pair_batch
+
+        n = min(len(self.val), max_pairs)
+        rng = np.random.default_rng([seed, 7])
+        images = self.val.batch(np.arange(n))
+        t_idx = rng.integers(0, len(self.template_pool["image"]), n)
+        return make_pair_batch(images, {k: v[t_idx] for k, v in self.template_pool.items()})
+
+    @functools.cache
+    def split_arrays(self, split: str) -> dict[str, np.ndarray]:
+        """All of a split's images and angles (for evaluation)."""
+        dataset = {"train": self.train, "val": self.val, "test": self.test}.get(split)
+        if dataset is None:
+            raise ValueError(f"unknown split {split!r}; valid: train, val, test")
+        batch = dataset.batch(np.arange(len(dataset)))
+        if "has_pose" in batch:
+            keep = np.asarray(batch["has_pose"], bool)
+            batch = {k: v[keep] for k, v in batch.items()}
+        return batch
+
+    def val_arrays(self) -> dict[str, np.ndarray]:
+        return self.split_arrays("val")
+
+    def __hash__(self) -> int:  # functools.cache on a method needs a hashable self
+        return id(self)
+
+
+def _template(config: ml_collections.ConfigDict):
+    """The one template model: a real ShapeNet model if ``data.template_root`` is set."""
+    if config.data.get("template_root", ""):
+        from mvkp_jax.templates import load_template
+        return load_template(config.category, config.data.template_root)
+    from mvkp_jax.shapes import template_instance
+    return template_instance(config.category)
+
+
+def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]:
+    d = config.data
+    root = Path(d.root) if d.root else workdir / "data" / config.category
+    total = int(d.num_train) + int(d.num_val) + int(d.num_test)
+    fractions = tuple(int(n) / total for n in (d.num_train, d.num_val, d.num_test))
+    scene = synthetic.SceneConfig(split_fractions=fractions)
+    if not (root / "annotations.npz").exists():
+        logging.info("generating %d %s images into %s", total, config.category, root)
+        synthetic.generate(config.category, total, int(d.image_size), root,
+                           seed=int(config.seed), config=scene,
+                           backgrounds_dir=d.backgrounds_dir or None,
+                           progress=bool(config.progress))
+    return tuple(synthetic.load_synthetic(root, split, cache_images=True)
+                 for split in synthetic.SPLITS)
+
+
+def _real_splits(config) -> tuple[Dataset, Dataset, Dataset]:
+    from mvkp_jax.data.real import make_source
+    d = config.data
+    splits = {"pascal3d": ("train", "val", "pascal_val_easy"),
+              "objectnet3d": ("train", "val", "test")}.get(d.source, ("train", "val", "val"))
+    return tuple(make_source(d.source, d.root, config.category, s, int(d.image_size))
+                 for s in splits)
+
+
+def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> ExperimentData:
+    """Build (or load from the workdir's caches) everything ``config`` trains on."""
+    workdir = Path(workdir)
+    d = config.data
+    if d.regime not in REGIMES:
+        raise ValueError(f"data.regime must be one of {REGIMES}; got {d.regime!r}")
+    if d.source == "synthetic":
+        train, val, test = _synthetic_splits(config, workdir)
+    else:
+        train, val, test = _real_splits(config)
+    size, seed = int(d.image_size), int(config.seed)
+    cache = workdir / "data" / "renders"
+    template = _template(config)
+    tag = f"{config.category}_{size}"
+    pool = _cached_npz(cache / f"template_pool_{tag}_{int(d.num_template_renders)}.npz",
+                       lambda: synthetic.random_template_renders(
+                           config.category, int(d.num_template_renders), size,
+                           np.random.default_rng([seed, 1])))
+    views = _cached_npz(workdir / "templates.npz", lambda: synthetic.render_template_views(
+        config.category, int(config.model.num_views), size))
+    expected = geometry.template_view_angles(int(config.model.num_views),
+                                             float(config.model.template_elevation))
+    if views["angles"].shape != expected.shape or not np.allclose(views["angles"], expected,
+                                                                   atol=1e-3):
+        raise ValueError(f"{workdir / 'templates.npz'} holds views {views['angles'].tolist()} "
+                         f"but the config asks for {expected.tolist()}: use a new workdir")
+    clean = None
+    if d.regime == "D":
+        clean = ArrayDataset(_cached_npz(
+            cache / f"clean_{tag}_{int(d.num_clean_renders)}.npz",
+            lambda: synthetic.render_clean_instances(config.category, int(d.num_clean_renders),
+                                                     size, np.random.default_rng([seed, 2]))))
+    return ExperimentData(train=train, val=val, test=test, template_pool=pool,
+                          template_views=views, clean=clean)

@@ -1,0 +1,123 @@
+"""Evaluation of a trained workdir: metrics, report.json / report.md and plots.
+
+Writes ``<workdir>/report/``: ``report.json`` (MedErr, Acc at pi/6, pi/8, pi/12, the
+Acc-theta curve, per class, plus the legacy sqrt(2) scores for comparison with old papers),
+``report.md`` and PNGs: the Acc-theta curve, a grid of test images with predicted and true
+viewpoints, and (for the method) correspondence maps drawn over test images as in the paper's
+Figure 2a.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from mvkp_jax import correspondence, plots
+from mvkp_jax.keypoints import get_schema
+from mvkp_jax.metrics import format_metrics_table, pose_errors_deg, viewpoint_metrics
+from mvkp_jax.models.pose_model import ViewpointBaseline, pose_bins
+from mvkp_jax.train import pose as stage2
+from mvkp_jax.train.checkpoint import Checkpointer
+from mvkp_jax.train.experiment_state import abstract_train_state, load_config
+
+NUM_GRID = 18
+NUM_OVERLAYS = 2
+OVERLAY_KEYPOINTS = 3
+
+
+def _method_predictions(workdir: Path, images: np.ndarray):
+    from mvkp_jax.inference import PoseEstimator
+
+    estimator = PoseEstimator.from_checkpoint(workdir)
+    pred, conf = stage2.predict_angles(estimator.logits_fn, images, estimator.bins,
+                                       batch_size=32, method=estimator.decode)
+    return pred, conf, estimator
+
+
+def _baseline_predictions(workdir: Path, config, images: np.ndarray):
+    model = ViewpointBaseline(config, rngs=nnx.Rngs(0))
+    checkpointer = Checkpointer(workdir, "baseline")
+    target = abstract_train_state(config, model, "baseline")
+    state, _ = checkpointer.restore(target, best=checkpointer.best_directory.exists())
+    graphdef, _, _ = nnx.split(model, nnx.Param, ...)
+    logits = jax.jit(lambda x: nnx.merge(graphdef, state.params, state.rest)(x))
+    pred, conf = stage2.predict_angles(logits, images, pose_bins(config), batch_size=32,
+                                       method=str(config.pose.decode))
+    return pred, conf
+
+
+def correspondence_overlays(estimator, images: np.ndarray, out_dir: Path,
+                            category: str) -> list[Path]:
+    """Figure-2a style PNGs for the first ``NUM_OVERLAYS`` images."""
+    from mvkp_jax.inference import load_template_views
+
+    templates = load_template_views(Path(estimator.workdir))
+    model = estimator.model
+    m, n = estimator.template_desc.shape[:2]
+    schema = get_schema(category)
+    keypoint_ids = list(range(0, n, max(1, n // OVERLAY_KEYPOINTS)))[:OVERLAY_KEYPOINTS]
+    paths = []
+    for i, image in enumerate(images[:NUM_OVERLAYS]):
+        desc = model.encoder(jnp.asarray(image[None]))
+        maps = correspondence.correspondence_maps(
+            desc, estimator.template_desc, variant=model.variant,
+            temperature=model.temperature)[0]                     # (h, w, m*N)
+        maps = np.asarray(maps).reshape(*maps.shape[:2], m, n).transpose(2, 3, 0, 1)
+        paths.append(plots.plot_correspondence(
+            image, maps[:, keypoint_ids], list(templates["image"]),
+            list(templates["keypoints"]), keypoint_ids, out_dir / f"correspondence_{i}.png",
+            keypoint_names=schema.names))
+    return paths
+
+
+def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> dict[str, Any]:
+    """Score a trained workdir on ``split``; writes and returns the report."""
+    from mvkp_jax.data.sources import prepare_data
+
+    workdir = Path(workdir).resolve()
+    config = load_config(workdir)
+    if data is None:
+        data = prepare_data(config, workdir)
+    arrays = data.split_arrays(split)
+    images, true = arrays["image"], arrays["angles"]
+    out_dir = workdir / "report"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    estimator = None
+    if config.method == "baseline":
+        pred, conf = _baseline_predictions(workdir, config, images)
+    else:
+        pred, conf, estimator = _method_predictions(workdir, images)
+    errors = pose_errors_deg(pred, true)
+    metrics = viewpoint_metrics(errors)
+    legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
+    name = f"{config.category} ({config.method}, {config.name})"
+    plot_paths = [
+        plots.plot_acc_curves({name: metrics["acc_curve"]}, out_dir / "acc_theta.png"),
+        plots.plot_predictions(images[:NUM_GRID], pred[:NUM_GRID], true[:NUM_GRID],
+                               errors[:NUM_GRID], out_dir / "predictions.png"),
+    ]
+    if estimator is not None:
+        plot_paths += correspondence_overlays(estimator, images, out_dir, config.category)
+    markdown = (f"## {name}, split `{split}`\n\n"
+                + format_metrics_table({config.category: metrics})
+                + "\n\nLegacy scores (2-norm / sqrt 2, WRONG, only to compare with older "
+                  "papers):\n\n" + format_metrics_table({config.category: legacy}) + "\n")
+    report = {
+        "category": config.category, "method": config.method, "config": config.name,
+        "split": split, "num_views": int(config.model.num_views),
+        "use_query_branch": bool(config.model.pose.use_query_branch),
+        "regime": config.data.regime, "per_class": {config.category: metrics},
+        "legacy_sqrt2": {config.category: legacy},
+        "mean_confidence": float(np.mean(conf)),
+        "plots": [str(p.relative_to(workdir)) for p in plot_paths],
+    }
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    (out_dir / "report.md").write_text(markdown)
+    report["markdown"] = markdown
+    return report

@@ -1,0 +1,246 @@
+"""The main job: data, stage 1 (descriptors), stage 2 (pose) or the baseline, evaluation.
+
+``train_and_evaluate(config, workdir)`` is what ``python -m experiments.train`` runs. Every
+stage resumes from its own checkpoints, so re-running an interrupted command continues it; a
+finished stage is skipped (its final checkpoint is restored).
+"""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from absl import logging
+from flax import nnx
+
+from mvkp_jax import losses
+from mvkp_jax.data.sampling import indices_for_step
+from mvkp_jax.data.sources import ExperimentData, prepare_data
+from mvkp_jax.models.encoder import DescriptorEncoder
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
+from mvkp_jax.train import descriptor as stage1
+from mvkp_jax.train import pose as stage2
+from mvkp_jax.train.checkpoint import Checkpointer
+from mvkp_jax.train.experiment_state import save_config, stage_steps, stage_train_state
+from mvkp_jax.train.loop import LoopConfig, run_loop
+from mvkp_jax.train.state import make_train_step, merge_model
+from mvkp_jax.train.writer import MetricWriter
+
+EVAL_BATCH = 32
+
+
+def _augment(config) -> dict[str, Any]:
+    a = config.data.augment
+    return {"color_prob": float(a.color_prob), "color_range": tuple(a.color_range),
+            "resize_prob": float(a.resize_prob),
+            "resize_fractions": tuple(a.resize_fractions)}
+
+
+def _loop(config, section, stage: str, *, best_metric: str | None) -> LoopConfig:
+    return LoopConfig(num_steps=stage_steps(config, stage), log_every=int(config.log_every),
+                      eval_every=int(section.eval_every),
+                      checkpoint_every=int(config.checkpoint.every), best_metric=best_metric,
+                      progress=bool(config.progress))
+
+
+def _rng(config, stage: str, step: int) -> np.random.Generator:
+    return np.random.default_rng([int(config.seed), zlib.crc32(stage.encode()), int(step)])
+
+
+# ----------------------------------------------------------------------------- stage 1
+
+
+def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: MetricWriter):
+    """Stage 1. Returns (graphdef, state) of the trained ``DescriptorEncoder``."""
+    encoder = DescriptorEncoder(_encoder_cfg(config), rngs=nnx.Rngs(int(config.seed)))
+    if config.model.encoder.pretrained:
+        from mvkp_jax.models.googlenet_weights import load_torchvision_googlenet
+        report = load_torchvision_googlenet(config.model.encoder.pretrained, encoder)
+        logging.info("pretrained GoogLeNet weights: %s", report)
+    graphdef, state, tx = stage_train_state(config, encoder, "descriptor")
+    contrastive = losses.get_loss(config.descriptor.loss, **dict(config.descriptor.loss_kwargs))
+    loss_fn = stage1.make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride,
+                                             augment=_augment(config))
+    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    bs = int(config.descriptor.batch_size)
+    pool = data.template_pool
+    train_images = data.descriptor_images()
+
+    def batch_fn(step):
+        idx = indices_for_step(len(train_images), step, bs, seed=int(config.seed))
+        t_idx = _rng(config, "descriptor", step).integers(0, len(pool["image"]), bs)
+        templates = {k: v[t_idx] for k, v in pool.items()}
+        return stage1.make_pair_batch(train_images.batch(idx), templates)
+
+    eval_pairs = data.descriptor_eval_pairs(seed=int(config.seed))
+
+    @jax.jit
+    def nn_errors(params, rest, pairs):
+        enc = nnx.merge(graphdef, params, rest)
+        d1, d2 = enc(pairs["image1"]), enc(pairs["image2"])
+        return stage1.nearest_neighbour_errors(d1, d2, pairs["points1"], pairs["points2"],
+                                               stride=DescriptorEncoder.stride)
+
+    def eval_fn(st):
+        errors = np.asarray(nn_errors(st.params, st.rest, eval_pairs))
+        return stage1.pck(errors, eval_pairs["valid"], tuple(config.descriptor.pck_thresholds))
+
+    checkpointer = Checkpointer(workdir, "descriptor", keep=int(config.checkpoint.keep))
+    state = run_loop(stage="descriptor", state=state, train_step=train_step, batch_fn=batch_fn,
+                     loop=_loop(config, config.descriptor, "descriptor", best_metric=None),
+                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
+                     meta={"config": config.to_dict()})
+    checkpointer.close()
+    return graphdef, state
+
+
+def _encoder_cfg(config):
+    from mvkp_jax.models.pose_model import encoder_config
+    return encoder_config(config)
+
+
+# ----------------------------------------------------------------------------- stage 2
+
+
+def _template_arrays(data: ExperimentData) -> tuple[jax.Array, jax.Array]:
+    views = data.template_views
+    return jnp.asarray(views["image"]), jnp.asarray(views["keypoints"])
+
+
+def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: MetricWriter,
+                     encoder_graphdef, encoder_state):
+    """Stage 2 on top of the stage-1 encoder. Returns (graphdef, state)."""
+    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(int(config.seed) + 1))
+    nnx.update(model.encoder, encoder_state.params, encoder_state.rest)
+    finetune = bool(config.pose.finetune_encoder)
+    graphdef, state, tx = stage_train_state(config, model, "pose")
+    bins = pose_bins(config)
+    pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
+    loss_fn = stage2.make_pose_loss_fn(pose_loss, bins, finetune_encoder=finetune,
+                                       augment=_augment(config))
+    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    t_images, t_keypoints = _template_arrays(data)
+    template_fn = jax.jit(lambda p, r, i, k: nnx.merge(graphdef, p, r).template_descriptors(i, k))
+    frozen_desc = None if finetune else template_fn(state.params, state.rest, t_images,
+                                                    t_keypoints)
+    bs = int(config.pose.batch_size)
+    pose_images = data.pose_images()
+
+    def batch_fn(step):
+        batch = pose_images.batch(
+            indices_for_step(len(pose_images), step, bs, seed=int(config.seed)))
+        out = {"image": batch["image"], "angles": batch["angles"]}
+        if finetune:
+            out.update(template_images=t_images, template_keypoints=t_keypoints)
+        else:
+            out["template_desc"] = frozen_desc
+        return out
+
+    @jax.jit
+    def logits(params, rest, images, template_desc):
+        return nnx.merge(graphdef, params, rest)(images, template_desc)
+
+    def eval_fn(st):
+        desc = template_fn(st.params, st.rest, t_images, t_keypoints)
+        val = data.val_arrays()
+        pred, _ = stage2.predict_angles(lambda x: logits(st.params, st.rest, x, desc),
+                                        val["image"], bins, batch_size=EVAL_BATCH,
+                                        method=str(config.pose.decode))
+        return stage2.score_predictions(pred, val["angles"])[1]
+
+    checkpointer = Checkpointer(workdir, "pose", keep=int(config.checkpoint.keep))
+    state = run_loop(stage="pose", state=state, train_step=train_step, batch_fn=batch_fn,
+                     loop=_loop(config, config.pose, "pose", best_metric="med_err"),
+                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
+                     meta={"config": config.to_dict()})
+    checkpointer.close()
+    return graphdef, state
+
+
+# ----------------------------------------------------------------------------- baseline
+
+
+def train_baseline_stage(config, workdir: Path, data: ExperimentData, writer: MetricWriter):
+    """Direct viewpoint classification with the method's total step budget."""
+    model = ViewpointBaseline(config, rngs=nnx.Rngs(int(config.seed)))
+    graphdef, state, tx = stage_train_state(config, model, "baseline")
+    bins = pose_bins(config)
+    pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
+    loss_fn = stage2.make_baseline_loss_fn(pose_loss, bins, augment=_augment(config))
+    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    bs = int(config.pose.batch_size)
+    pose_images = data.pose_images()
+
+    def batch_fn(step):
+        batch = pose_images.batch(
+            indices_for_step(len(pose_images), step, bs, seed=int(config.seed)))
+        return {"image": batch["image"], "angles": batch["angles"]}
+
+    @jax.jit
+    def logits(params, rest, images):
+        return nnx.merge(graphdef, params, rest)(images)
+
+    def eval_fn(st):
+        val = data.val_arrays()
+        pred, _ = stage2.predict_angles(lambda x: logits(st.params, st.rest, x), val["image"],
+                                        bins, batch_size=EVAL_BATCH,
+                                        method=str(config.pose.decode))
+        return stage2.score_predictions(pred, val["angles"])[1]
+
+    checkpointer = Checkpointer(workdir, "baseline", keep=int(config.checkpoint.keep))
+    state = run_loop(stage="baseline", state=state, train_step=train_step, batch_fn=batch_fn,
+                     loop=_loop(config, config.pose, "baseline", best_metric="med_err"),
+                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
+                     meta={"config": config.to_dict()})
+    checkpointer.close()
+    return graphdef, state
+
+
+# ----------------------------------------------------------------------------- main job
+
+
+def check_workdir(workdir: Path, *, min_free_bytes: int = 200 * 2**20) -> None:
+    """Fail before training when the workdir cannot be written or its disk is nearly full."""
+    import shutil
+    import tempfile
+
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=workdir):
+            pass
+    except OSError as err:
+        raise OSError(f"workdir {workdir} is not writable ({err.strerror})") from err
+    free = shutil.disk_usage(workdir).free
+    if free < min_free_bytes:
+        raise OSError(f"only {free / 2**20:.0f} MiB free under {workdir}; checkpoints and data "
+                      f"need at least {min_free_bytes / 2**20:.0f} MiB")
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *,
+                       evaluate: bool = True) -> dict[str, Any]:
+    """Run the experiment of ``config`` in ``workdir``; returns the evaluation report."""
+    workdir = Path(workdir).resolve()
+    check_workdir(workdir)
+    save_config(config, workdir)
+    writer = MetricWriter(workdir, tensorboard=bool(config.tensorboard))
+    try:
+        data = prepare_data(config, workdir)
+        if config.method == "baseline":
+            train_baseline_stage(config, workdir, data, writer)
+        elif config.method == "method":
+            graphdef, state = train_descriptor_stage(config, workdir, data, writer)
+            train_pose_stage(config, workdir, data, writer, graphdef, state)
+        else:
+            raise ValueError(f"config.method must be 'method' or 'baseline'; got "
+                             f"{config.method!r}")
+    finally:
+        writer.close()
+    if not evaluate:
+        return {}
+    from mvkp_jax import evaluation
+    return evaluation.evaluate_workdir(workdir, data=data)

@@ -1,0 +1,95 @@
+"""Stage 1: the descriptor network, trained Siamese-style on (image, template render) pairs.
+
+A pair batch holds ``image1`` (B, H, W, 3) (real or real-like images), ``image2`` (B, H, W, 3)
+(random renders of the class template), ``points1`` / ``points2`` (B, P, 2) dense skeleton
+points in schema order (so row p of both is the same physical point) and ``valid`` (B, P), the
+point is visible in both images. Both images go through ONE encoder call (shared weights, one
+set of batch statistics).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from mvkp_jax.correspondence import keypoints_to_grid
+from mvkp_jax.train.augment import augment_images
+
+PAIR_KEYS = ("image1", "image2", "points1", "points2", "valid")
+
+
+def make_pair_batch(images: Mapping[str, np.ndarray], templates: Mapping[str, np.ndarray]
+                    ) -> dict[str, np.ndarray]:
+    """Pair batch-format dicts of images and template renders (same B, same schema)."""
+    valid = images["dense_visible"] & templates["dense_visible"]
+    return {"image1": images["image"], "image2": templates["image"],
+            "points1": images["dense_keypoints"], "points2": templates["dense_keypoints"],
+            "valid": valid}
+
+
+def make_descriptor_loss_fn(contrastive_fn: Callable[..., tuple], *, stride: int,
+                            augment: Mapping[str, Any] | None = None
+                            ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
+    """``loss_fn(encoder, pair_batch, key)`` for ``train.state.make_train_step``.
+
+    ``contrastive_fn`` has the signature of ``mvkp_jax.losses.contrastive`` (hyper-parameters
+    bound, e.g. by ``losses.get_loss``). ``augment`` (kwargs of ``augment_images``) is applied
+    to ``image1`` only: the template renders are clean by construction.
+    """
+
+    def loss_fn(encoder, batch, key):
+        k_aug, k_loss = jax.random.split(key)
+        image1 = batch["image1"]
+        if augment:
+            image1 = augment_images(k_aug, image1, **augment)
+        b = image1.shape[0]
+        desc = encoder(jnp.concatenate([image1, batch["image2"]], axis=0), train=True)
+        return contrastive_fn(desc[:b], desc[b:], batch["points1"], batch["points2"],
+                              batch["valid"], k_loss, stride=stride)
+
+    return loss_fn
+
+
+def nearest_neighbour_errors(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
+                             points2: jax.Array, *, stride: int) -> jax.Array:
+    """Pixel distance between the true match and the nearest-neighbour match.
+
+    For each point p of image 1 its descriptor (the cell under it) is matched against every
+    cell of image 2; the error is the distance from that cell's centre to ``points2[p]``.
+
+    Args:
+      desc1, desc2: (B, h, w, d) descriptor maps.
+      points1, points2: (B, P, 2) corresponding points in input pixels.
+    Returns:
+      (B, P) errors in input pixels.
+    """
+    b, h, w, d = desc1.shape
+    grid = jnp.round(keypoints_to_grid(points1, stride))
+    cols = jnp.clip(grid[..., 0], 0, w - 1).astype(jnp.int32)
+    rows = jnp.clip(grid[..., 1], 0, h - 1).astype(jnp.int32)
+    f1 = desc1[jnp.arange(b)[:, None], rows, cols]                      # (B, P, d)
+    sim = jnp.einsum("bpd,bqd->bpq", f1, desc2.reshape(b, h * w, d))
+    best = jnp.argmax(sim, axis=-1)
+    cell = jnp.stack([best % w, best // w], axis=-1).astype(jnp.float32)
+    # Cell centres in pixels: the inverse of keypoints_to_grid.
+    centre = cell_to_pixels(cell, stride)
+    return jnp.linalg.norm(centre - points2, axis=-1)
+
+
+def cell_to_pixels(cells: jax.Array, stride: int) -> jax.Array:
+    """Feature-grid coordinates (..., 2) -> input pixel coordinates (inverse of the grid map)."""
+    zero = keypoints_to_grid(jnp.zeros((1, 2)), stride)[0]
+    one = keypoints_to_grid(jnp.ones((1, 2)), stride)[0]
+    return (cells - zero) / (one - zero)
+
+
+def pck(errors: np.ndarray, valid: np.ndarray, thresholds: Sequence[float]) -> dict[str, float]:
+    """Fraction of valid points with error below each threshold: {"pck_<t>": value}."""
+    e = np.asarray(errors)[np.asarray(valid, bool)]
+    if e.size == 0:
+        raise ValueError("no valid correspondences to score")
+    return {f"pck_{t:g}": float(np.mean(e < t)) for t in thresholds}

@@ -1,0 +1,78 @@
+"""Per-stage optimisers and train states built from an experiment config, and the resolved
+config saved in (and read back from) the workdir."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import ml_collections
+import optax
+from flax import nnx
+
+from mvkp_jax.train.optim import make_optimizer
+from mvkp_jax.train.state import TrainState, create_train_state, with_frozen
+
+STAGES = ("descriptor", "pose", "baseline")
+
+
+def stage_steps(config: ml_collections.ConfigDict, stage: str) -> int:
+    """Number of optimiser steps of ``stage``. The baseline gets both stages' budget."""
+    if stage == "descriptor":
+        return int(config.descriptor.steps)
+    if stage == "pose":
+        return int(config.pose.steps)
+    if stage == "baseline":
+        return int(config.descriptor.steps) + int(config.pose.steps)
+    raise ValueError(f"unknown stage {stage!r}; valid: {STAGES}")
+
+
+def make_stage_optimizer(config: ml_collections.ConfigDict, stage: str, params
+                         ) -> optax.GradientTransformation:
+    """The optimiser of ``stage``; in stage 2 a frozen encoder gets no updates at all."""
+    section = config.descriptor if stage == "descriptor" else config.pose
+    tx = make_optimizer(section.optimizer, float(section.learning_rate),
+                        steps=stage_steps(config, stage), schedule=section.schedule,
+                        schedule_kwargs=section.get("schedule_kwargs", None) or {},
+                        weight_decay=float(section.weight_decay))
+    if stage == "pose" and not config.pose.finetune_encoder:
+        tx = with_frozen(tx, params, ("encoder",))
+    return tx
+
+
+def stage_train_state(config: ml_collections.ConfigDict, model: nnx.Module, stage: str
+                      ) -> tuple[nnx.GraphDef, TrainState, optax.GradientTransformation]:
+    """(graphdef, initial state, optimiser) of ``model`` for ``stage``."""
+    _, params, _ = nnx.split(model, nnx.Param, ...)
+    tx = make_stage_optimizer(config, stage, params)
+    key = jax.random.fold_in(jax.random.key(int(config.seed)), STAGES.index(stage))
+    graphdef, state = create_train_state(model, tx, key)
+    return graphdef, state, tx
+
+
+def abstract_train_state(config: ml_collections.ConfigDict, model: nnx.Module, stage: str
+                         ) -> TrainState:
+    """Shapes and dtypes of ``stage``'s train state (a restore target)."""
+    return jax.eval_shape(lambda: stage_train_state(config, model, stage)[1])
+
+
+def save_config(config: ml_collections.ConfigDict, workdir: str | Path) -> Path:
+    """Write the resolved config to ``<workdir>/config.json``."""
+    path = Path(workdir) / "config.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(config.to_json_best_effort(indent=2, sort_keys=True))
+    tmp.replace(path)
+    return path
+
+
+def load_config(workdir: str | Path) -> ml_collections.ConfigDict:
+    """The resolved config of a workdir (``config.json``)."""
+    path = Path(workdir) / "config.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: not a workdir written by experiments.train")
+    try:
+        return ml_collections.ConfigDict(json.loads(path.read_text()))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON ({err})") from err

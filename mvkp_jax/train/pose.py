@@ -1,0 +1,96 @@
+"""Stage 2: the pose network on multi-view correspondence maps (and the baseline's step).
+
+A pose batch holds ``image`` (B, H, W, 3) and ``angles`` (B, 3) degrees, plus the template:
+``template_images`` (m, H, W, 3) and ``template_keypoints`` (m, N, 2) when the encoder is
+fine-tuned (template descriptors are recomputed from the current encoder every step, in the
+same encoder call as the query images), or ``template_desc`` (m, N, d) computed once from the
+frozen encoder.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from mvkp_jax import correspondence
+from mvkp_jax.decoding import decode_angles
+from mvkp_jax.geometry import PoseBins
+from mvkp_jax.metrics import pose_errors_deg, viewpoint_metrics
+from mvkp_jax.train.augment import augment_images
+
+PoseLossFn = Callable[..., tuple]
+
+
+def make_pose_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *, finetune_encoder: bool,
+                      augment: Mapping[str, Any] | None = None
+                      ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
+    """``loss_fn(model, batch, key)`` for a ``CorrespondencePoseModel``.
+
+    ``pose_loss_fn(logits, angles, bins) -> (loss, aux)`` (e.g. ``losses.get_pose_loss``).
+    """
+
+    def loss_fn(model, batch, key):
+        k_aug, k_drop = jax.random.split(key)
+        images = batch["image"]
+        if augment:
+            images = augment_images(k_aug, images, **augment)
+        if finetune_encoder:
+            b = images.shape[0]
+            desc = model.encoder(jnp.concatenate([images, batch["template_images"]]),
+                                 train=True)
+            query_desc = desc[:b]
+            template_desc = correspondence.template_keypoint_descriptors(
+                desc[b:], batch["template_keypoints"], stride=model.encoder.stride)
+        else:
+            query_desc = jax.lax.stop_gradient(model.encoder(images, train=False))
+            template_desc = batch["template_desc"]
+        logits = model.pose_logits(query_desc, template_desc, batch.get("template_mask"),
+                                   train=True, key=k_drop)
+        return pose_loss_fn(logits, batch["angles"], bins)
+
+    return loss_fn
+
+
+def make_baseline_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *,
+                          augment: Mapping[str, Any] | None = None
+                          ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
+    """``loss_fn(model, batch, key)`` for a ``ViewpointBaseline`` (encoder trained too)."""
+
+    def loss_fn(model, batch, key):
+        k_aug, k_drop = jax.random.split(key)
+        images = batch["image"]
+        if augment:
+            images = augment_images(k_aug, images, **augment)
+        return pose_loss_fn(model(images, train=True, key=k_drop), batch["angles"], bins)
+
+    return loss_fn
+
+
+def predict_angles(logits_fn: Callable[[jax.Array], Mapping[str, jax.Array]],
+                   images: np.ndarray, bins: PoseBins, *, batch_size: int = 32,
+                   method: str = "soft") -> tuple[np.ndarray, np.ndarray]:
+    """Run ``logits_fn`` (jitted, images -> logits) over ``images`` (N, H, W, 3) in batches.
+
+    The last batch is padded to ``batch_size`` so the function compiles once.
+    Returns angles (N, 3) degrees and confidences (N,).
+    """
+    angles, conf = [], []
+    for start in range(0, len(images), batch_size):
+        chunk = images[start:start + batch_size]
+        n = len(chunk)
+        if n < batch_size:
+            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
+        a, c = decode_angles(logits_fn(jnp.asarray(chunk)), bins, method=method)
+        angles.append(np.asarray(a)[:n])
+        conf.append(np.asarray(c)[:n])
+    return np.concatenate(angles), np.concatenate(conf)
+
+
+def score_predictions(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Geodesic errors (N,) and ``viewpoint_metrics`` of predicted vs true (N, 3) angles."""
+    errors = pose_errors_deg(pred, true)
+    return errors, viewpoint_metrics(errors)
