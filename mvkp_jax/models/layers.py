@@ -7,6 +7,7 @@ ImageNet weights map onto them by path.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, Protocol
 
@@ -72,20 +73,26 @@ def max_pool(x: jax.Array, kernel: int, stride: int, padding: int = 0,
              ceil_mode: bool = False) -> jax.Array:
     """torch ``MaxPool2d(kernel, stride, padding, ceil_mode)`` on NHWC input.
 
-    Padding never wins the max (it is -inf), as in torch.
+    Padding never wins the max (it is -inf), as in torch. Computed as a separable max over
+    strided shifted slices: XLA's CPU gradient of ``reduce_window`` max (select-and-scatter)
+    is about 25x slower than this forward, and dominated the encoder's backward pass.
 
     Args:
       x: (B, H, W, C).
     Returns:
       (B, H', W', C) with H' = ``pool_output_size(H, ...)``.
     """
-    pads = [(0, 0)]
-    for size in x.shape[1:3]:
+    for axis in (1, 2):
+        size = x.shape[axis]
         out = pool_output_size(size, kernel, stride, padding, ceil_mode)
-        pads.append((padding, (out - 1) * stride + kernel - size - padding))
-    pads.append((0, 0))
-    return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, kernel, kernel, 1),
-                                 (1, stride, stride, 1), pads)
+        pad = [(0, 0, 0)] * x.ndim
+        # The high side is negative when floor mode drops trailing rows (lax.pad crops).
+        pad[axis] = (padding, (out - 1) * stride + kernel - size - padding, 0)
+        padded = jax.lax.pad(x, jnp.array(-jnp.inf, x.dtype), pad)
+        taps = [jax.lax.slice_in_dim(padded, k, k + (out - 1) * stride + 1, stride, axis)
+                for k in range(kernel)]
+        x = functools.reduce(jnp.maximum, taps)
+    return x
 
 
 class SpatialBlock(Protocol):
