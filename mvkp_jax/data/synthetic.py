@@ -202,12 +202,42 @@ def _load_chunk(path: Path, expected: int) -> dict[str, np.ndarray] | None:
     return chunk if len(chunk.get("filename", ())) == expected else None
 
 
+def _prepare_dir(root: Path, wanted: dict[str, Any], overwrite: bool) -> bool:
+    """Check ``root`` against the requested config; True when the set is already complete.
+
+    Otherwise the directory is ready for (resumed) writing: any old annotation file is
+    gone and meta.json holds ``wanted`` marked incomplete.
+    """
+    meta_path, ann_path = root / "meta.json", root / "annotations.npz"
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text()).get("config")
+        except (OSError, ValueError):
+            old = None
+        if old == wanted and ann_path.exists():
+            return True  # load_synthetic validates the annotation file itself
+        if old != wanted:
+            if not overwrite:
+                diff = sorted(k for k in wanted if not isinstance(old, dict)
+                              or old.get(k) != wanted[k])
+                raise ValueError(f"{meta_path} was written with other arguments (differ: "
+                                 f"{diff}); pass overwrite=True to regenerate")
+            for sub in ("images", "chunks"):
+                shutil.rmtree(root / sub, ignore_errors=True)
+    if ann_path.exists():
+        ann_path.unlink()  # never leave an old annotation next to new images
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "chunks").mkdir(exist_ok=True)
+    _write_json_atomic(meta_path, {"config": wanted, "complete": False})
+    return False
+
+
 def generate(category: str, num_images: int, image_size: int, out_dir: str | Path, *,
              seed: int = 0, backgrounds_dir: str | Path | None = None,
              config: SceneConfig = SceneConfig(), overwrite: bool = False,
              progress: bool = True) -> Path:
     """Write a real-like image set (module docstring format) and return its directory."""
-    get_family(category)
+    family = get_family(category)
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
@@ -217,29 +247,9 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
               "backgrounds_dir": None if backgrounds_dir is None else str(backgrounds_dir),
               "scene": dataclasses.asdict(config), "format_version": FORMAT_VERSION}
     wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
-    meta_path, ann_path = root / "meta.json", root / "annotations.npz"
-    if meta_path.exists():
-        try:
-            old = json.loads(meta_path.read_text()).get("config")
-        except (OSError, ValueError):
-            old = None
-        if old != wanted:
-            if not overwrite:
-                diff = sorted(k for k in wanted if not isinstance(old, dict)
-                              or old.get(k) != wanted[k])
-                raise ValueError(f"{meta_path} was written with other arguments (differ: "
-                                 f"{diff}); pass overwrite=True to regenerate")
-            for sub in ("images", "chunks"):
-                shutil.rmtree(root / sub, ignore_errors=True)
-        elif ann_path.exists():
-            return root  # complete; load_synthetic checks the annotation file itself
-    if ann_path.exists():
-        ann_path.unlink()  # never leave an old annotation next to new images
-    (root / "images").mkdir(parents=True, exist_ok=True)
-    (root / "chunks").mkdir(exist_ok=True)
-    _write_json_atomic(meta_path, {"config": wanted, "complete": False})
+    if _prepare_dir(root, wanted, overwrite):
+        return root
     photos = None if backgrounds_dir is None else backgrounds.PhotoPool(backgrounds_dir)
-    family = get_family(category)
     views = config.views_per_instance
     num_instances = math.ceil(num_images / views)
     splits = split_instances(num_instances, seed, config.split_fractions)
@@ -264,17 +274,21 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     arrays = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
     arrays["category"] = np.array(category)
     counts = {s: int(np.sum(arrays["split"] == s)) for s in SPLITS}
-    _write_json_atomic(meta_path, {
+    _write_json_atomic(root / "meta.json", {
         "config": wanted, "complete": True, "category": category, "image_size": image_size,
         "seed": seed, "num_images": num_images, "num_instances": num_instances,
         "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
         "instance_params": params})
-    _save_npz_atomic(ann_path, arrays)  # last: its presence marks a complete set
+    _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
     shutil.rmtree(root / "chunks", ignore_errors=True)
     return root
 
 
-def _render_chunk(renderer, instance, root, first, last, image_size, rng, photos, config):
+def _render_chunk(renderer: render.Renderer, instance: ShapeInstance, root: Path, first: int,
+                  last: int, image_size: int, rng: np.random.Generator,
+                  photos: backgrounds.PhotoPool | None, config: SceneConfig
+                  ) -> dict[str, np.ndarray]:
+    """Render and write images ``first``..``last - 1`` of one instance; their annotations."""
     rows = []
     for index in range(first, last):
         view = render_real_like(renderer, instance, image_size, rng, photos, config)
