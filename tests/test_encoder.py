@@ -155,7 +155,8 @@ def test_conv_stn_at_identity_equals_plain_conv(kernel, train):
     stn = ConvSTNBN(5, 7, kernel, rngs=nnx.Rngs(jax.random.key(1, impl="rbg")))
     copy_conv_bn(plain, stn)
     x = jax.random.normal(jax.random.key(5), (2, 7, 9, 5))
-    np.testing.assert_allclose(stn(x, train=train), plain(x, train=train), atol=1e-5)
+    apply = jax.jit(lambda m, v: m(v, train=train))  # eager would compile every primitive
+    np.testing.assert_allclose(apply(stn, x), apply(plain, x), atol=1e-5)
 
 
 def numpy_transformed_conv(x, theta, kernel_hwio):
@@ -291,7 +292,8 @@ def test_torch_parity_after_conversion(torch_reference, use_conv_stn):
 
 @pytest.mark.parametrize("name, k, s, p, ceil", [
     ("k3s2p0_ceil", 3, 2, 0, True), ("k3s2p1_ceil", 3, 2, 1, True),
-    ("k3s2p1_floor", 3, 2, 1, False), ("k2s2p0_ceil", 2, 2, 0, True)])
+    ("k3s2p1_floor", 3, 2, 1, False), ("k3s2p0_floor", 3, 2, 0, False),
+    ("k2s2p0_ceil", 2, 2, 0, True)])
 def test_max_pool_matches_torch(torch_reference, name, k, s, p, ceil):
     inputs, out = torch_reference
     x = jnp.asarray(inputs["pool_input"].transpose(0, 2, 3, 1))

@@ -44,8 +44,9 @@ def bilinear_sample(x: jax.Array, cols: jax.Array, rows: jax.Array) -> jax.Array
     Returns:
       (B, N, C).
     """
-    _, h, w, c = x.shape
-    flat = x.reshape(x.shape[0], h * w, c)
+    b, h, w, c = x.shape
+    flat = x.reshape(b * h * w, c)
+    base = (jnp.arange(b, dtype=jnp.int32) * (h * w))[:, None]
     c0, r0 = jnp.floor(cols), jnp.floor(rows)
     fc, fr = cols - c0, rows - r0
     c0, r0 = c0.astype(jnp.int32), r0.astype(jnp.int32)
@@ -54,9 +55,10 @@ def bilinear_sample(x: jax.Array, cols: jax.Array, rows: jax.Array) -> jax.Array
         for dc, wc in ((0, 1.0 - fc), (1, fc)):
             rr, cc = r0 + dr, c0 + dc
             inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-            idx = jnp.clip(rr, 0, h - 1) * w + jnp.clip(cc, 0, w - 1)
-            vals = jax.vmap(lambda f, i: f[i])(flat, idx)
-            out = out + (wr * wc * inside)[..., None] * vals
+            # One flat row gather over the whole batch: its gradient (a scatter-add) is
+            # several times faster on CPU than that of a per-example (vmapped) gather.
+            idx = base + jnp.clip(rr, 0, h - 1) * w + jnp.clip(cc, 0, w - 1)
+            out = out + (wr * wc * inside)[..., None] * flat[idx]
     return out
 
 

@@ -26,7 +26,8 @@ from torch import nn
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 # name -> (kernel, stride, padding, ceil_mode)
 POOLS = {"k3s2p0_ceil": (3, 2, 0, True), "k3s2p1_ceil": (3, 2, 1, True),
-         "k3s2p1_floor": (3, 2, 1, False), "k2s2p0_ceil": (2, 2, 0, True)}
+         "k3s2p1_floor": (3, 2, 1, False), "k3s2p0_floor": (3, 2, 0, False),
+         "k2s2p0_ceil": (2, 2, 0, True)}
 
 
 class BasicConv2d(nn.Module):
