@@ -49,17 +49,15 @@ def bilinear_sample(x: jax.Array, cols: jax.Array, rows: jax.Array) -> jax.Array
     base = (jnp.arange(b, dtype=jnp.int32) * (h * w))[:, None]
     c0, r0 = jnp.floor(cols), jnp.floor(rows)
     fc, fr = cols - c0, rows - r0
-    c0, r0 = c0.astype(jnp.int32), r0.astype(jnp.int32)
-    out = jnp.zeros(cols.shape + (c,), x.dtype)
-    for dr, wr in ((0, 1.0 - fr), (1, fr)):
-        for dc, wc in ((0, 1.0 - fc), (1, fc)):
-            rr, cc = r0 + dr, c0 + dc
-            inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-            # One flat row gather over the whole batch: its gradient (a scatter-add) is
-            # several times faster on CPU than that of a per-example (vmapped) gather.
-            idx = base + jnp.clip(rr, 0, h - 1) * w + jnp.clip(cc, 0, w - 1)
-            out = out + (wr * wc * inside)[..., None] * flat[idx]
-    return out
+    # Corners (r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1) on a trailing axis.
+    rr = r0.astype(jnp.int32)[..., None] + jnp.array([0, 0, 1, 1], jnp.int32)
+    cc = c0.astype(jnp.int32)[..., None] + jnp.array([0, 1, 0, 1], jnp.int32)
+    weights = jnp.stack([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc], -1)
+    weights = weights * ((rr >= 0) & (rr < h) & (cc >= 0) & (cc < w))
+    # One flat row gather over the whole batch: its gradient (a scatter-add) is several
+    # times faster on CPU than that of four per-example (vmapped) gathers.
+    idx = base[..., None] + jnp.clip(rr, 0, h - 1) * w + jnp.clip(cc, 0, w - 1)
+    return jnp.einsum("bnk,bnkc->bnc", weights, flat[idx])
 
 
 def transformed_patch_grid(x: jax.Array, theta: jax.Array, kernel: int) -> jax.Array:
