@@ -13,8 +13,13 @@ from flax import nnx
 
 from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
 from mvkp_jax.models.conv_stn import ConvSTNBN, transformed_patch_grid
-from mvkp_jax.models.encoder import (PRESETS, DescriptorEncoder, EncoderConfig, cell_centres,
-                                     l2_normalize)
+from mvkp_jax.models.encoder import (
+    PRESETS,
+    DescriptorEncoder,
+    EncoderConfig,
+    cell_centres,
+    l2_normalize,
+)
 from mvkp_jax.models.googlenet_weights import load_torchvision_googlenet
 from mvkp_jax.models.layers import ConvBN, max_pool
 
@@ -41,8 +46,7 @@ def jitted_apply(model: nnx.Module):
 
 def eval_out_shape(model: DescriptorEncoder, shape, dtype=jnp.float32):
     graphdef, state = nnx.split(model)
-    fn = lambda s, x: nnx.merge(graphdef, s)(x)  # noqa: E731
-    return jax.eval_shape(fn, state, jax.ShapeDtypeStruct(shape, dtype)).shape
+    return jax.eval_shape(lambda s, x: nnx.merge(graphdef, s)(x), state, jax.ShapeDtypeStruct(shape, dtype)).shape
 
 
 # ---------------------------------------------------------------- shapes, norms, errors
@@ -282,8 +286,13 @@ def test_torch_parity_after_conversion(torch_reference, use_conv_stn):
     model.head.kernel[...] = jnp.asarray(out["head/weight"][:, :, 0, 0].T[None, None])
     model.head.bias[...] = jnp.asarray(out["head/bias"])
     graphdef, state = nnx.split(model)
-    features, desc = jax.jit(lambda s, x: (lambda m: (m.features(x), m(x)))(
-        nnx.merge(graphdef, s)))(state, inputs["images"])
+
+    @jax.jit
+    def apply(s, x):
+        m = nnx.merge(graphdef, s)
+        return m.features(x), m(x)
+
+    features, desc = apply(state, inputs["images"])
     assert features.shape == out["features"].shape == (2, 16, 15, 512)
     assert np.abs(out["features"]).max() > 0.1  # a non-degenerate reference
     np.testing.assert_allclose(features, out["features"], atol=1e-4, rtol=1e-4)

@@ -118,7 +118,7 @@ class DescriptorEncoder(nnx.Module):
         self.config = config
 
         def ch(c: int) -> int:
-            return max(1, int(round(c * config.width)))
+            return max(1, round(c * config.width))
 
         self.conv1 = ConvBN(3, ch(64), 7, stride=2, padding=3, rngs=rngs)
         self.conv2 = ConvBN(ch(64), ch(64), 1, rngs=rngs)

@@ -15,8 +15,8 @@ torchvision's ``transform_input=True`` path, which these weights were trained wi
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import jax.numpy as jnp
 import numpy as np

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp

@@ -96,7 +96,8 @@ def randomise(model):
 
 
 def main(in_path, out_path, args_path):
-    args = json.load(open(args_path))
+    with open(args_path) as f:
+        args = json.load(f)
     torch.manual_seed(args["seed"])
     inputs = np.load(in_path)
     model = Stride4GoogLeNet()
