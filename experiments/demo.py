@@ -13,7 +13,7 @@ import numpy as np
 from absl import app, flags
 
 from experiments.configs import quick
-from mvkp_jax import pipeline, plots
+from mvkp_jax import pipeline, plots, runtime
 from mvkp_jax.data.sources import prepare_data
 
 _WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Where the demo writes everything.")
@@ -45,6 +45,7 @@ def contact_sheets(config, workdir: Path) -> list[Path]:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    runtime.enable_compilation_cache()
     workdir = Path(_WORKDIR.value).resolve()
     config = quick.get_config()
     sheets = contact_sheets(config, workdir)

@@ -5,7 +5,7 @@
 
 from absl import app, flags
 
-from mvkp_jax import evaluation
+from mvkp_jax import evaluation, runtime
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "A trained experiment's workdir.", required=True)
 _SPLIT = flags.DEFINE_string("split", "test", "Split to evaluate on.")
@@ -14,6 +14,7 @@ _SPLIT = flags.DEFINE_string("split", "test", "Split to evaluate on.")
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    runtime.enable_compilation_cache()
     report = evaluation.evaluate_workdir(_WORKDIR.value, split=_SPLIT.value)
     print(report["markdown"])
 

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from absl import app, flags, logging
 
-from mvkp_jax import preprocess
+from mvkp_jax import preprocess, runtime
 from mvkp_jax.inference import PoseEstimator
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Trained workdir.", required=True)
@@ -73,6 +73,7 @@ def predict_files(estimator: PoseEstimator, paths: list[str], boxes: dict, outpu
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    runtime.enable_compilation_cache()
     paths = sorted(glob.glob(_IMAGES.value))
     if not paths:
         raise app.UsageError(f"--images={_IMAGES.value!r} matches no file")

@@ -10,7 +10,7 @@ Re-running the same command resumes from the last checkpoint of the unfinished s
 from absl import app, flags
 from ml_collections import config_flags
 
-from mvkp_jax import pipeline
+from mvkp_jax import pipeline, runtime
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/default.py",
                                           "Experiment config file.", lock_config=True)
@@ -22,6 +22,7 @@ _EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split afte
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    runtime.enable_compilation_cache()
     pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value)
 
 

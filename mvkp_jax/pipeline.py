@@ -28,7 +28,7 @@ from mvkp_jax.train import pose as stage2
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import save_config, stage_steps, stage_train_state
 from mvkp_jax.train.loop import LoopConfig, run_loop
-from mvkp_jax.train.state import make_train_step, merge_model
+from mvkp_jax.train.state import make_train_step
 from mvkp_jax.train.writer import MetricWriter
 
 EVAL_BATCH = 32

@@ -17,8 +17,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.method = "method"
 
     c.data = ml_collections.ConfigDict()
-    c.data.source = "synthetic"  # synthetic | pascal3d | objectnet3d (see mvkp_jax.data.real)
+    c.data.source = "synthetic"  # synthetic | pascal3d | objectnet3d | keypoint5 (data.real)
     c.data.root = ""  # real data root, or a synthetic set; "" = generate into <workdir>/data
+    # ShapeNetCore v1 root holding the class's template model (METHOD.md section 4);
+    # "" = the embedded procedural template of mvkp_jax.shapes.
+    c.data.template_root = ""
     c.data.image_size = 96
     c.data.num_train = 1200
     c.data.num_val = 150

@@ -90,12 +90,12 @@ class ExperimentData:
 
 
 def _template(config: ml_collections.ConfigDict):
-    """The one template model: a real ShapeNet model if ``data.template_root`` is set."""
-    if config.data.get("template_root", ""):
+    """The one template model: a real ShapeNet model if ``data.template_root`` is set, else
+    None (the embedded procedural template)."""
+    if config.data.template_root:
         from mvkp_jax.templates import load_template
-        return load_template(config.category, config.data.template_root)
-    from mvkp_jax.shapes import template_instance
-    return template_instance(config.category)
+        return load_template(config.category, config.data.template_root, normalize=True)
+    return None
 
 
 def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]:
@@ -136,13 +136,14 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     size, seed = int(d.image_size), int(config.seed)
     cache = workdir / "data" / "renders"
     template = _template(config)
-    tag = f"{config.category}_{size}"
+    tag = f"{config.category}_{size}_{'shapenet' if template is not None else 'embedded'}"
     pool = _cached_npz(cache / f"template_pool_{tag}_{int(d.num_template_renders)}.npz",
                        lambda: synthetic.random_template_renders(
                            config.category, int(d.num_template_renders), size,
-                           np.random.default_rng([seed, 1])))
+                           np.random.default_rng([seed, 1]), template=template))
     views = _cached_npz(workdir / "templates.npz", lambda: synthetic.render_template_views(
-        config.category, int(config.model.num_views), size))
+        config.category, int(config.model.num_views), size,
+        elevation=float(config.model.template_elevation), template=template))
     expected = geometry.template_view_angles(int(config.model.num_views),
                                              float(config.model.template_elevation))
     if views["angles"].shape != expected.shape or not np.allclose(views["angles"], expected,

@@ -1,0 +1,23 @@
+"""Process-wide JAX settings that the entry points (experiments, tests) opt into."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+
+def enable_compilation_cache(directory: str | os.PathLike | None = None) -> Path:
+    """Persist XLA compilations across processes (``MVKP_JAX_CACHE_DIR`` or ~/.cache).
+
+    Building a network compiles one initialiser per parameter shape; on 2 CPU cores that is
+    ~30 s per model per process, and ~3 s with the cache warm.
+    """
+    path = Path(directory or os.environ.get("MVKP_JAX_CACHE_DIR")
+                or Path.home() / ".cache" / "mvkp_jax" / "xla")
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
