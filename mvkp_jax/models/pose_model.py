@@ -11,7 +11,6 @@ directly on L(I2) with no correspondence (Render-for-CNN-style classification of
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 from flax import nnx
 
