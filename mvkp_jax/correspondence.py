@@ -1,11 +1,14 @@
 """Keypoint descriptors and multi-view keypoint correspondence maps (mvK), METHOD.md section 2.
 
 Coordinates. Keypoints are (x, y) in input-image pixels with pixel centres at +0.5
-(``mvkp_jax.data.batch``). An encoder of stride ``s`` gives feature cell (i, j) the pixels
-[s*j, s*(j+1)) x [s*i, s*(i+1)), so the cell centre lies at pixel s*(j + 0.5): a keypoint sits at
-feature-grid coordinates ``(u, v) = (x / s - 0.5, y / s - 0.5)``, where integer (u, v) is a cell
-centre. Bilinear sampling clamps (u, v) to the grid (border clamp); nearest sampling takes the
-cell ``floor(x / s)`` (clamped), i.e. the cell whose pixels contain the keypoint.
+(``mvkp_jax.data.batch``). In the stride-4 encoder (conv1 7x7/2 padding 3, pool1 3x3/2
+padding 1, then stride-1 'same' layers) the receptive field of feature cell (i, j) is centred
+on input pixel (s*i, s*j), i.e. at pixel coordinates (s*j + 0.5, s*i + 0.5)
+(``CELL_CENTRE_OFFSET``; the encoder's tests measure it). A keypoint therefore sits at
+feature-grid coordinates ``(u, v) = ((x - 0.5) / s, (y - 0.5) / s)``, where integer (u, v) is
+a cell centre, and ``grid_to_keypoints`` inverts that. Bilinear sampling clamps (u, v) to the
+grid (border clamp); ``mode="nearest"`` takes the authors' cell ``floor(x / s)`` (clamped),
+which lies up to half a cell off the receptive-field centre.
 
 Layout of mvK. ``correspondence_maps`` returns (B, h, w, m*N) NHWC with channel
 ``view * N + k`` (keypoint k of template view ``view``): the pose network's correlation branch
@@ -54,6 +57,8 @@ Variant = Literal["softmax", "authors"]
 VARIANTS: tuple[str, ...] = ("softmax", "authors")
 
 DEFAULT_STRIDE = 4
+# Pixel coordinate of the centre of feature cell 0 (see the module docstring).
+CELL_CENTRE_OFFSET = 0.5
 # Measured (benchmarks/correspondence.py, temperature_sweep: 56x56 Gaussian-smoothed random
 # unit-descriptor field, smoothing 1-2 cells, keypoint descriptor = the field at one cell plus
 # noise, cos 0.95): T = 1 spreads the map over ~3120 of 3136 cells (peak 8e-4); T = 0.1 over
@@ -122,13 +127,20 @@ def keypoints_to_grid(keypoints_xy: ArrayLike, stride: int = DEFAULT_STRIDE) -> 
       stride: encoder stride s.
 
     Returns:
-      (..., 2) grid (u, v) = (x / s - 0.5, y / s - 0.5).
+      (..., 2) grid (u, v) = ((x - CELL_CENTRE_OFFSET) / s, (y - CELL_CENTRE_OFFSET) / s).
     """
-    return jnp.asarray(keypoints_xy, jnp.float32) / stride - 0.5
+    return (jnp.asarray(keypoints_xy, jnp.float32) - CELL_CENTRE_OFFSET) / stride
+
+
+def grid_to_keypoints(grid_uv: ArrayLike, stride: int = DEFAULT_STRIDE) -> jax.Array:
+    """Inverse of ``keypoints_to_grid``: (..., 2) grid (u, v) -> (..., 2) pixel (x, y)."""
+    return jnp.asarray(grid_uv, jnp.float32) * stride + CELL_CENTRE_OFFSET
 
 
 def _normalise(x: jax.Array) -> jax.Array:
-    return x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), _NORM_EPS)
+    # rsqrt of a clamped squared norm: unit norm, and a finite gradient at x = 0.
+    return x * jax.lax.rsqrt(jnp.maximum(jnp.sum(x * x, axis=-1, keepdims=True),
+                                         _NORM_EPS ** 2))
 
 
 def sample_descriptors(desc_map: ArrayLike, keypoints_xy: ArrayLike,

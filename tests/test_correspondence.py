@@ -44,8 +44,8 @@ def numpy_bilinear(desc_map, xy, stride):
     h, w, _ = desc_map.shape
     out = []
     for x, y in xy:
-        u = min(max(x / stride - 0.5, 0.0), w - 1.0)
-        v = min(max(y / stride - 0.5, 0.0), h - 1.0)
+        u = min(max((x - 0.5) / stride, 0.0), w - 1.0)
+        v = min(max((y - 0.5) / stride, 0.0), h - 1.0)
         j0, i0 = int(np.floor(u)), int(np.floor(v))
         j1, i1 = min(j0 + 1, w - 1), min(i0 + 1, h - 1)
         a, c = u - j0, v - i0
@@ -69,12 +69,12 @@ def test_bilinear_matches_numpy_on_random_points():
 def test_bilinear_at_cell_centres_is_exact():
     dmap = unit(RNG.standard_normal((5, 6, 8)))
     i, j = np.meshgrid(np.arange(5), np.arange(6), indexing="ij")
-    # Cell (i, j) of a stride-4 map is centred at pixel 4 * (j + 0.5), 4 * (i + 0.5).
-    xy = np.stack([4 * (j.ravel() + 0.5), 4 * (i.ravel() + 0.5)], -1)
+    # Cell (i, j) of a stride-4 map is centred at pixel coordinates (4 j + 0.5, 4 i + 0.5).
+    xy = np.stack([4 * j.ravel() + 0.5, 4 * i.ravel() + 0.5], -1)
     got = corr.sample_descriptors(dmap, xy, 4)
     np.testing.assert_allclose(got, dmap.reshape(-1, 8), atol=1e-6)
     # Half way between two horizontal neighbours: their normalised mean.
-    mid = corr.sample_descriptors(dmap, np.array([[4 * 1.0 + 4, 4 * 0.5]]), 4)[0]
+    mid = corr.sample_descriptors(dmap, np.array([[4 * 1.5 + 0.5, 0.5]]), 4)[0]
     np.testing.assert_allclose(mid, unit(dmap[0, 1] + dmap[0, 2]), atol=1e-6)
 
 
@@ -234,3 +234,15 @@ def test_check_finite_names_argument():
     bad[1, 2] = np.nan
     with pytest.raises(ValueError, match="query_maps contains 1 NaN"):
         corr.check_finite("query_maps", bad)
+
+
+def test_grid_round_trip_and_zero_descriptor_gradient():
+    xy = RNG.uniform(0, 64, size=(10, 2)).astype(np.float32)
+    np.testing.assert_allclose(corr.grid_to_keypoints(corr.keypoints_to_grid(xy, 4), 4), xy,
+                               atol=1e-5)
+    # Cell 0 is centred on pixel index 0, i.e. coordinate 0.5 (the encoder's receptive field).
+    np.testing.assert_allclose(corr.keypoints_to_grid(np.array([[0.5, 4.5]]), 4), [[0.0, 1.0]])
+    # An all-zero cell (e.g. zero padding) must not poison training with a NaN gradient.
+    dmap = jnp.zeros((3, 3, 4))
+    grad = jax.grad(lambda m: corr.sample_descriptors(m, np.array([[4.5, 4.5]]), 4).sum())(dmap)
+    assert np.all(np.isfinite(grad))

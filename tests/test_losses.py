@@ -20,7 +20,7 @@ STRIDE = 4.0
 # ----------------------------------------------------------------- NumPy references
 def np_sample(desc: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear, edge-replicated, re-normalised sample of desc (h, w, d) at pixels xy (P, 2)."""
-    uv = xy / STRIDE - 0.5
+    uv = (xy - 0.5) / STRIDE
     coords = np.stack([uv[:, 1], uv[:, 0]])
     f = np.stack([ndimage.map_coordinates(desc[..., c], coords, order=1, mode="nearest")
                   for c in range(desc.shape[-1])], axis=-1)
@@ -44,7 +44,7 @@ def np_contrastive(desc1, desc2, p1, p2, valid, targets, hard, *, margin, form, 
             if hard[b][i]:
                 best = min(itertools.product(range(h), range(w)),
                            key=lambda yx: np.sum((desc2[b][yx] - f1[i]) ** 2))
-                true = p2[b, i] / STRIDE - 0.5
+                true = (p2[b, i] - 0.5) / STRIDE
                 if np.hypot(best[1] - true[0], best[0] - true[1]) > radius:
                     neg = desc2[b][best]
             if neg is None:
@@ -56,7 +56,7 @@ def np_contrastive(desc1, desc2, p1, p2, valid, targets, hard, *, margin, form, 
 
 
 def _cells_far(p2, h, w, radius):
-    true = p2 / STRIDE - 0.5
+    true = (p2 - 0.5) / STRIDE
     ys, xs = np.mgrid[0:h, 0:w]
     return np.hypot(xs.ravel() - true[0], ys.ravel() - true[1]) > radius
 
@@ -160,7 +160,7 @@ def test_contrastive_three_points_matches_one_of_the_two_cycles():
 
 
 def _hard_negative_case():
-    """Unit one-hot descriptors on a 1 x 12 map; points on cell centres (x = 4 * (j + 0.5)).
+    """Unit one-hot descriptors on a 1 x 12 map; points on cell centres (x = 4 j + 0.5).
 
     Point 0 matches cell 1; the descriptor nearest to it sits at cell 9 (8 cells away): hard.
     Point 1 matches cell 6; the nearest one sits at cell 4 (2 cells away): random fallback.
@@ -175,7 +175,7 @@ def _hard_negative_case():
     desc2[0, 0, 9] = [0.9, 0, 0.1, 0]   # nearest to point 0, far from cell 1
     desc2[0, 0, 6] = [0.8, 0.6, 0, 0]   # true match of point 1
     desc2[0, 0, 4] = [0, 0.95, 0.05, 0]  # nearest to point 1, within 4 cells of cell 6
-    centre = lambda j: [STRIDE * (j + 0.5), STRIDE * 0.5]  # noqa: E731
+    centre = lambda j: [STRIDE * j + 0.5, 0.5]  # noqa: E731
     p1 = np.array([[centre(1), centre(6)]], np.float32)
     return desc1, desc2, p1, p1.copy(), np.ones((1, 2), bool)
 

@@ -7,7 +7,8 @@ loss with the same signature works too)::
 
     desc1, desc2: (B, h, w, d) descriptor maps of image 1 and image 2.
     points1, points2: (B, P, 2) corresponding points (x, y) in input-image pixels (pixel
-      centres at +0.5); feature-map coordinates are ``xy / stride - 0.5``. Descriptors are
+      centres at +0.5); feature-map coordinates are
+      ``correspondence.keypoints_to_grid(xy, stride)``. Descriptors are
       sampled bilinearly and re-normalised (``correspondence.sample_descriptors``).
     valid: (B, P) bool, the pair is visible in both images (padding rows are False).
     key: PRNG key for the random negatives (ignored by deterministic losses).

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from mvkp_jax.correspondence import CELL_CENTRE_OFFSET
 from mvkp_jax.models.conv_stn import conv_stn_block
 from mvkp_jax.models.layers import ConvBN, Inception, conv_bn_same, max_pool, pool_output_size
 
@@ -112,7 +113,8 @@ class DescriptorEncoder(nnx.Module):
     """
 
     stride: int = 4
-    cell_centre_offset: float = 0.5  # cell i is centred at pixel coordinate 4 i + 0.5
+    # Cell i is centred at pixel coordinate 4 i + 0.5 (correspondence's grid convention).
+    cell_centre_offset: float = CELL_CENTRE_OFFSET
 
     def __init__(self, config: EncoderConfig = EncoderConfig(), *, rngs: nnx.Rngs) -> None:
         self.config = config

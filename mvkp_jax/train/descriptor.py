@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from mvkp_jax.correspondence import keypoints_to_grid
+from mvkp_jax.correspondence import grid_to_keypoints, keypoints_to_grid
 from mvkp_jax.train.augment import augment_images
 
 PAIR_KEYS = ("image1", "image2", "points1", "points2", "valid")
@@ -75,16 +75,7 @@ def nearest_neighbour_errors(desc1: jax.Array, desc2: jax.Array, points1: jax.Ar
     sim = jnp.einsum("bpd,bqd->bpq", f1, desc2.reshape(b, h * w, d))
     best = jnp.argmax(sim, axis=-1)
     cell = jnp.stack([best % w, best // w], axis=-1).astype(jnp.float32)
-    # Cell centres in pixels: the inverse of keypoints_to_grid.
-    centre = cell_to_pixels(cell, stride)
-    return jnp.linalg.norm(centre - points2, axis=-1)
-
-
-def cell_to_pixels(cells: jax.Array, stride: int) -> jax.Array:
-    """Feature-grid coordinates (..., 2) -> input pixel coordinates (inverse of the grid map)."""
-    zero = keypoints_to_grid(jnp.zeros((1, 2)), stride)[0]
-    one = keypoints_to_grid(jnp.ones((1, 2)), stride)[0]
-    return (cells - zero) / (one - zero)
+    return jnp.linalg.norm(grid_to_keypoints(cell, stride) - points2, axis=-1)
 
 
 def pck(errors: np.ndarray, valid: np.ndarray, thresholds: Sequence[float]) -> dict[str, float]:

@@ -71,8 +71,8 @@ def make_train_step(*, graphdef: nnx.GraphDef, tx: optax.GradientTransformation,
             state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads),
-                   "param_norm": optax.global_norm(params), **aux}
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads),
+                   "param_norm": optax.tree.norm(params), **aux}
         new_state = state.replace(step=state.step + 1, params=params, rest=new_rest,
                                   opt_state=opt_state)
         return new_state, metrics
