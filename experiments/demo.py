@@ -46,6 +46,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     runtime.enable_compilation_cache()
+    runtime.quiet_library_logs()
     workdir = Path(_WORKDIR.value).resolve()
     config = quick.get_config()
     sheets = contact_sheets(config, workdir)

@@ -15,6 +15,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     runtime.enable_compilation_cache()
+    runtime.quiet_library_logs()
     report = evaluation.evaluate_workdir(_WORKDIR.value, split=_SPLIT.value)
     print(report["markdown"])
 

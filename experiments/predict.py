@@ -74,6 +74,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     runtime.enable_compilation_cache()
+    runtime.quiet_library_logs()
     paths = sorted(glob.glob(_IMAGES.value))
     if not paths:
         raise app.UsageError(f"--images={_IMAGES.value!r} matches no file")

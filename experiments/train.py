@@ -23,6 +23,7 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     runtime.enable_compilation_cache()
+    runtime.quiet_library_logs()
     pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value)
 
 

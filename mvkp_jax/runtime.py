@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -21,3 +22,22 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> Path
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+class _DropLibraryInfo(logging.Filter):
+    """Drops INFO/DEBUG records logged through absl by chatty libraries (Orbax)."""
+
+    def __init__(self, prefixes: tuple[str, ...]):
+        super().__init__()
+        self.prefixes = prefixes
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.WARNING or not any(
+            p in record.pathname for p in self.prefixes)
+
+
+def quiet_library_logs(prefixes: tuple[str, ...] = ("orbax",)) -> None:
+    """Keep our own absl INFO logs (progress, evaluations) and drop Orbax's per-save INFO."""
+    from absl import logging as absl_logging
+
+    absl_logging.get_absl_handler().addFilter(_DropLibraryInfo(prefixes))
