@@ -110,7 +110,7 @@ class PoseEstimator:
         """(B, H, W, 3) or (H, W, 3) uint8 / float crops -> (B, S, S, 3) float32 in [0, 1].
 
         Crops that are not S x S (S = the trained input size) are resized, long side to S,
-        with zero padding, as in training.
+        with zero padding, as in training. Float crops must already be in [0, 1].
         """
         if isinstance(images, np.ndarray) and images.ndim == 3:
             images = images[None]
@@ -120,6 +120,11 @@ class PoseEstimator:
             if img.ndim not in (2, 3):
                 raise ValueError(f"image {i} must be (H, W, 3); got shape {img.shape}")
             img = preprocess.to_float_image(img)
+            finite = img[np.isfinite(img)]
+            # A 0-255 float image would otherwise be predicted silently as a saturated one.
+            if finite.size and (finite.min() < -1e-3 or finite.max() > 1 + 1e-3):
+                raise ValueError(f"image {i}: float images must be in [0, 1]; got values in "
+                                 f"[{finite.min():g}, {finite.max():g}] (pass uint8 for 0-255)")
             if img.shape[:2] != (self.image_size, self.image_size):
                 h, w = img.shape[:2]
                 img, _, _ = preprocess.crop_and_resize(img, (0, 0, w, h), self.image_size)
