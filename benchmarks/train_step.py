@@ -1,0 +1,396 @@
+"""One Adam train step, JAX (the project's ``make_train_step``) vs PyTorch CPU eager.
+
+    python -m benchmarks.train_step [--quick] [--cases descriptor_cpu,pose_cpu] [--xla-sweep]
+
+Cases (inputs are random; timings do not depend on the values):
+
+* ``descriptor_cpu``: stage 1 at the CPU preset (width 0.25, d 64, 96 px): a Siamese pair
+  batch of 8 images + 8 template renders through ONE encoder call, contrastive loss on the
+  chair's 130 dense points (``make_descriptor_loss_fn``, the project's loss function).
+* ``descriptor_paper``: the paper preset (width 1.0, d 128, 224 px), 8 images + 3 template
+  renders in one encoder call, image i paired with template i mod 3 (the issue's "batch 8 +
+  3 templates"; ``make_template_pair_loss_fn``). Skipped by ``--quick``.
+* ``pose_cpu``: stage 2 with a frozen encoder at the CPU preset (batch ``pose.batch_size``):
+  encoder forward, correspondence maps, pose network forward/backward
+  (``make_pose_loss_fn`` and the stage's optimiser with the encoder frozen).
+
+JAX: ``stage_train_state`` + ``make_train_step`` (jitted, donated state), median of N steps
+after warm-up. PyTorch: the same architecture (``peers/train_step_torch.py``, parameter counts
+checked equal), same batch, ``torch.set_num_threads(cores)``. Both also time the forward
+loss alone and forward + backward (no optimiser), which gives the time split. The machine
+is shared and noisy: everything is repeated ``--rounds`` times, keeping each best median.
+``--xla-sweep`` re-runs the JAX side in child processes under candidate ``XLA_FLAGS``.
+Writes ``benchmarks/results/train_step.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from flax import nnx
+
+from benchmarks.harness import format_table, median_us, timed_once_us, write_results
+from benchmarks.peers.subprocess_peer import REPO_ROOT, run_torch_script, torch_python
+from experiments.configs import default as default_config
+from experiments.configs import paper as paper_config
+from mvkp_jax import losses, runtime
+from mvkp_jax.decoding import encode_angles
+from mvkp_jax.keypoints import get_schema
+from mvkp_jax.losses.pose import POSE_LOSS_KINDS
+from mvkp_jax.models.encoder import DescriptorEncoder
+from mvkp_jax.models.pose_model import (CorrespondencePoseModel, correspondence_size,
+                                        encoder_config, pose_bins)
+from mvkp_jax.train.descriptor import make_descriptor_loss_fn
+from mvkp_jax.train.experiment_state import stage_train_state
+from mvkp_jax.train.pose import make_pose_loss_fn
+from mvkp_jax.train.state import make_train_step
+
+TORCH_SCRIPT = Path(__file__).resolve().parent / "peers" / "train_step_torch.py"
+# Candidate XLA CPU flags for --xla-sweep ("" = the defaults).
+XLA_SWEEP = ("", "--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_onednn=true",
+             "--xla_cpu_experimental_onednn_custom_call=true", "--xla_cpu_use_xnnpack=true",
+             "--xla_cpu_enable_fast_math=true", "--xla_cpu_use_thunk_runtime=false")
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One benchmark case.
+
+    Attributes:
+      name: row label.
+      stage: "descriptor" or "pose".
+      preset: "cpu" (experiments/configs/default.py) or "paper" (paper.py).
+      batch: query images per step (None: the config's stage batch size).
+      templates: descriptor stage: template renders in the encoder call (None = batch, the
+        Siamese pair batch).
+      image_size: input side (None: the config's data.image_size).
+      max_repeat: cap on timed steps (the paper preset's steps take seconds here).
+    """
+
+    name: str
+    stage: str
+    preset: str
+    batch: int | None = None
+    templates: int | None = None
+    image_size: int | None = None
+    max_repeat: int | None = None
+
+
+CASES: dict[str, Case] = {c.name: c for c in (
+    Case("descriptor_cpu", "descriptor", "cpu", batch=8),
+    Case("descriptor_paper", "descriptor", "paper", batch=8, templates=3, max_repeat=3),
+    Case("pose_cpu", "pose", "cpu"),
+)}
+QUICK_CASES = ("descriptor_cpu", "pose_cpu")
+
+
+def case_config(case: Case) -> ml_collections.ConfigDict:
+    """The experiment config of ``case`` (its preset, with the case's image size)."""
+    if case.preset not in ("cpu", "paper"):
+        raise ValueError(f"case {case.name}: preset must be 'cpu' or 'paper', got {case.preset!r}")
+    config = (default_config if case.preset == "cpu" else paper_config).get_config()
+    if case.image_size is not None:
+        config.data.image_size = case.image_size
+    return config
+
+
+def batch_size(case: Case, config: ml_collections.ConfigDict) -> int:
+    section = config.descriptor if case.stage == "descriptor" else config.pose
+    return int(case.batch or section.batch_size)
+
+
+def case_timing(case: Case, timing: dict[str, int]) -> dict[str, int]:
+    """``median_us`` settings of ``case``: ``timing`` with the case's repeat cap."""
+    if case.max_repeat is None:
+        return dict(timing)
+    return {**timing, "repeat": min(timing["repeat"], case.max_repeat),
+            "warmup": min(timing["warmup"], 1)}
+
+
+def make_batch(case: Case, config: ml_collections.ConfigDict, seed: int = 0
+               ) -> dict[str, np.ndarray]:
+    """Random inputs of the stage's batch format (descriptor: pair batch + ``pair``)."""
+    rng = np.random.default_rng(seed)
+    s, b = int(config.data.image_size), batch_size(case, config)
+    schema = get_schema(config.category)
+    if case.stage == "descriptor":
+        t, p = int(case.templates or b), schema.num_dense
+        return {"image1": rng.random((b, s, s, 3), np.float32),
+                "image2": rng.random((t, s, s, 3), np.float32),
+                "pair": (np.arange(b) % t).astype(np.int32),
+                "points1": rng.uniform(0, s, (b, p, 2)).astype(np.float32),
+                "points2": rng.uniform(0, s, (b, p, 2)).astype(np.float32),
+                "valid": rng.random((b, p)) < 0.9}
+    if case.stage != "pose":
+        raise ValueError(f"case {case.name}: stage must be 'descriptor' or 'pose'")
+    m, n, d = int(config.model.num_views), schema.num_keypoints, int(
+        config.model.encoder.descriptor_dim)
+    kd = rng.standard_normal((m, n, d)).astype(np.float32)
+    angles = np.stack([rng.uniform(0, 360, b), rng.uniform(-20, 40, b),
+                       rng.uniform(-10, 10, b)], -1).astype(np.float32)
+    return {"image": rng.random((b, s, s, 3), np.float32), "angles": angles,
+            "template_desc": kd / np.linalg.norm(kd, axis=-1, keepdims=True)}
+
+
+def make_template_pair_loss_fn(contrastive_fn, *, stride: int):
+    """Descriptor ``loss_fn`` for B images + T templates in one encoder call.
+
+    Image i is paired with template ``batch["pair"][i]``; otherwise as
+    ``make_descriptor_loss_fn`` (no augmentation).
+    """
+
+    def loss_fn(encoder, batch, key):
+        b = batch["image1"].shape[0]
+        desc = encoder(jnp.concatenate([batch["image1"], batch["image2"]]), train=True)
+        return contrastive_fn(desc[:b], desc[b:][batch["pair"]], batch["points1"],
+                              batch["points2"], batch["valid"], key, stride=stride)
+
+    return loss_fn
+
+
+def build_jax(case: Case, config: ml_collections.ConfigDict):
+    """(model, graphdef, state, loss_fn, train_step) of the case, as the pipeline builds them."""
+    if case.stage == "descriptor":
+        model = DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(0))
+        contrastive = losses.get_loss(config.descriptor.loss, **dict(config.descriptor.loss_kwargs))
+        if case.templates in (None, case.batch):
+            loss_fn = make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride)
+        else:
+            loss_fn = make_template_pair_loss_fn(contrastive, stride=DescriptorEncoder.stride)
+    else:
+        model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+        pose_loss = losses.get_pose_loss(config.pose.loss,
+                                         weights=tuple(config.pose.loss_weights))
+        loss_fn = make_pose_loss_fn(pose_loss, pose_bins(config), finetune_encoder=False)
+    graphdef, state, tx = stage_train_state(config, model, case.stage)
+    return model, graphdef, state, loss_fn, make_train_step(graphdef=graphdef, tx=tx,
+                                                            loss_fn=loss_fn)
+
+
+def param_counts(model: nnx.Module) -> dict[str, int]:
+    """Trainable parameter count of each top-level submodule ('encoder', 'pose_net')."""
+    if isinstance(model, DescriptorEncoder):
+        parts = {"encoder": model}
+    else:
+        parts = {"encoder": model.encoder, "pose_net": model.pose_net}
+    return {k: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(nnx.state(v, nnx.Param)))
+            for k, v in parts.items()}
+
+
+def time_jax(case: Case, config: ml_collections.ConfigDict, batch: dict[str, np.ndarray],
+             *, split: bool = True, **timing: Any) -> dict[str, float]:
+    """compile_us, step_us and (with ``split``) forward_us, grad_us of the JAX step."""
+    _, graphdef, state, loss_fn, train_step = build_jax(case, config)
+    jbatch = {k: jnp.asarray(v) for k, v in batch.items()}
+    holder = [state]
+
+    def step():
+        holder[0], metrics = train_step(holder[0], jbatch)
+        jax.block_until_ready(metrics["loss"])
+
+    out = {"compile_us": timed_once_us(step)}
+    out["step_us"] = median_us(step, **timing)
+    if split:
+        key = jax.random.key(0)
+
+        def objective(params, rest, b):
+            return loss_fn(nnx.merge(graphdef, params, rest, copy=True), b, key)[0]
+
+        fwd, grad = jax.jit(objective), jax.jit(jax.grad(objective))
+        s = holder[0]
+        out["forward_us"] = median_us(
+            lambda: fwd(s.params, s.rest, jbatch).block_until_ready(), **timing)
+        out["grad_us"] = median_us(
+            lambda: jax.block_until_ready(grad(s.params, s.rest, jbatch)), **timing)
+    return out
+
+
+def torch_args(case: Case, config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """The architecture, loss and optimiser settings the torch peer mirrors."""
+    e = config.model.encoder
+    args: dict[str, Any] = {"stage": case.stage, "width": float(e.width),
+                            "descriptor_dim": int(e.descriptor_dim),
+                            "use_conv_stn": bool(e.use_conv_stn)}
+    if case.stage == "descriptor":
+        kw = dict(config.descriptor.loss_kwargs)
+        return {**args, "stride": DescriptorEncoder.stride, "margin": float(kw["margin"]),
+                "hard_fraction": float(kw["hard_fraction"]),
+                "hard_min_cells": float(kw["hard_min_cells"]),
+                "learning_rate": float(config.descriptor.learning_rate)}
+    if config.model.correspondence.variant != "softmax" or not config.model.pose.use_query_branch:
+        raise ValueError(f"case {case.name}: the torch peer has the softmax maps and the query "
+                         "branch only")
+    bins = pose_bins(config)
+    m, n = int(config.model.num_views), get_schema(config.category).num_keypoints
+    return {**args, "pose_width": float(config.model.pose.width), "num_maps": m * n,
+            "map_size": correspondence_size(config), "bins": [h.num_bins for h in bins],
+            "circular": [bool(h.circular) for h in bins],
+            "dropout": float(config.model.pose.dropout),
+            "temperature": float(config.model.correspondence.temperature),
+            "loss_kernels": [[k.bandwidth, k.sigma, k.scale]
+                             for k in POSE_LOSS_KINDS[str(config.pose.loss)]],
+            "loss_weights": [float(w) for w in config.pose.loss_weights],
+            "weight_decay": float(config.pose.weight_decay),
+            "learning_rate": float(config.pose.learning_rate)}
+
+
+def torch_feeds(case: Case, config: ml_collections.ConfigDict, batch: dict[str, np.ndarray]
+                ) -> dict[str, np.ndarray]:
+    """The torch peer's inputs: the JAX batch (pose: angles binned by the project)."""
+    if case.stage == "descriptor":
+        return dict(batch)
+    targets = np.asarray(encode_angles(jnp.asarray(batch["angles"]), pose_bins(config)))
+    return {"image": batch["image"], "template_desc": batch["template_desc"],
+            "targets": targets.astype(np.int64)}
+
+
+def run_torch(case: Case, config: ml_collections.ConfigDict, batch: dict[str, np.ndarray], *,
+              mode: str = "bench", split: bool = True, threads: int = 1,
+              **timing: Any) -> dict[str, np.ndarray]:
+    """Run the torch peer on ``batch`` ("describe": counts and shapes only, "bench": timed)."""
+    args = {**torch_args(case, config), "mode": mode, "split": split, "threads": threads,
+            "warmup": timing.get("warmup", 1), "repeat": timing.get("repeat", 1)}
+    return run_torch_script(TORCH_SCRIPT, torch_feeds(case, config, batch), args)
+
+
+def make_row(case: str, jax_t: dict[str, float], torch_t: dict[str, Any] | None,
+             torch_1t: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Result row {case, jax_us, torch_us, jax_over_torch, compile_us, ...}.
+
+    ``torch_t`` is torch at all cores (the brief's setting); ``torch_1t``, when given, torch at
+    one thread, which wins on an oversubscribed machine (OpenMP's spinning barriers): the row
+    then also has ``torch_1thread_us`` and ``jax_over_best_torch``.
+    """
+    torch_us = None if torch_t is None else float(torch_t["step_us"])
+    row = {"case": case, "jax_us": jax_t["step_us"], "torch_us": torch_us,
+           "jax_over_torch": None if torch_us is None else jax_t["step_us"] / torch_us,
+           "compile_us": jax_t["compile_us"]}
+    if torch_1t is not None:
+        row["torch_1thread_us"] = float(torch_1t["step_us"])
+        best = min(v for v in (torch_us, row["torch_1thread_us"]) if v is not None)
+        row["jax_over_best_torch"] = jax_t["step_us"] / best
+    return row
+
+
+def split_row(case: str, impl: str, t: dict[str, Any]) -> dict[str, Any]:
+    """forward / backward / optimiser split of one implementation's step, in microseconds."""
+    fwd, grad, step = (float(t[k]) for k in ("forward_us", "grad_us", "step_us"))
+    return {"case": case, "impl": impl, "forward_us": fwd, "backward_us": grad - fwd,
+            "optimizer_us": step - grad, "step_us": step}
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="CPU cases only, few repeats, no time split (< 90 s)")
+    parser.add_argument("--cases", default=None,
+                        help=f"comma-separated subset of {sorted(CASES)}")
+    parser.add_argument("--rounds", type=int, default=None, help="repeat everything, keep best")
+    parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument("--xla-sweep", action="store_true",
+                        help="also time the JAX step under each of XLA_SWEEP's XLA_FLAGS")
+    parser.add_argument("--child", action="store_true",
+                        help="(internal) time JAX only, print one JSON line, write nothing")
+    args = parser.parse_args(argv)
+    names = args.cases.split(",") if args.cases else list(QUICK_CASES if args.quick else CASES)
+    unknown = sorted(set(names) - set(CASES))
+    if unknown:
+        parser.error(f"--cases: unknown {unknown}; valid: {sorted(CASES)}")
+    args.case_list = [CASES[n] for n in names]
+    args.rounds = args.rounds or (1 if args.quick else 2)
+    args.timing = dict(warmup=1, repeat=2) if args.quick else dict(warmup=2, repeat=7)
+    args.split = not args.quick
+    return args
+
+
+def xla_sweep(cases: Sequence[Case], timing: dict[str, int]) -> list[dict[str, Any]]:
+    """JAX step medians under each candidate XLA_FLAGS (child processes; failures recorded)."""
+    rows = []
+    for flags in XLA_SWEEP:
+        env = {**os.environ, "XLA_FLAGS": flags}
+        cmd = [sys.executable, "-m", "benchmarks.train_step", "--child", "--cases",
+               ",".join(c.name for c in cases)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT,
+                              timeout=1800)
+        row: dict[str, Any] = {"xla_flags": flags or "(default)"}
+        if proc.returncode != 0:
+            row["error"] = proc.stderr.strip().splitlines()[-1][:200] if proc.stderr else "?"
+        else:
+            row.update(json.loads(proc.stdout.strip().splitlines()[-1]))
+        rows.append(row)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    runtime.enable_compilation_cache()
+    threads = len(os.sched_getaffinity(0))
+    if args.child:
+        print(json.dumps({c.name + "_us": time_jax(c, case_config(c), make_batch(c, case_config(c)),
+                                                   split=False, **args.timing)["step_us"]
+                          for c in args.case_list}))
+        return
+    use_torch = not args.no_torch and torch_python() is not None
+    # torch at all cores (the brief's setting) and, on a multi-core machine, at one thread.
+    torch_threads = sorted({threads, 1}, reverse=True) if use_torch else []
+    if args.quick:
+        torch_threads = torch_threads[:1]
+    best: dict[tuple[str, str], dict[str, float]] = {}
+    counts: dict[str, dict[str, Any]] = {}
+
+    def keep(impl: str, name: str, t: dict) -> None:
+        old = best.get((impl, name))
+        best[impl, name] = {k: (float(v) if old is None or k == "compile_us"
+                                else min(float(v), old[k])) for k, v in t.items()
+                            if k in ("compile_us", "step_us", "forward_us", "grad_us")}
+
+    for r in range(args.rounds):
+        for case in args.case_list:
+            config = case_config(case)
+            batch = make_batch(case, config)
+            timing = case_timing(case, args.timing)
+            t = time_jax(case, config, batch, split=args.split, **timing)
+            if r:
+                t["compile_us"] = best["jax", case.name]["compile_us"]   # the first call's
+            keep("jax", case.name, t)
+            for th in torch_threads:
+                res = run_torch(case, config, batch, split=args.split, threads=th, **timing)
+                keep(f"torch_{th}t", case.name, res)
+                if case.name not in counts:
+                    counts[case.name] = {"jax": param_counts(build_jax(case, config)[0]),
+                                         "torch": {k[7:]: int(v) for k, v in res.items()
+                                                   if k.startswith("params_")}}
+    rows = [make_row(c.name, best["jax", c.name], best.get((f"torch_{threads}t", c.name)),
+                     best.get(("torch_1t", c.name)) if threads > 1 else None)
+            for c in args.case_list]
+    print(format_table(rows))
+    extra: dict[str, Any] = {"threads": threads, "rounds": args.rounds, **args.timing,
+                             "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                             "param_counts": counts}
+    if args.split:
+        split = [split_row(c.name, impl, best[impl, c.name]) for c in args.case_list
+                 for impl in ["jax"] + [f"torch_{th}t" for th in torch_threads]]
+        print(format_table(split))
+        extra["split"] = split
+    if args.xla_sweep:
+        sweep = xla_sweep([c for c in args.case_list if c.preset == "cpu"], args.timing)
+        print(format_table(sweep))
+        extra["xla_sweep"] = sweep
+    print(f"param counts: {counts}")
+    path = write_results("train_step", rows, extra=extra)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
