@@ -47,9 +47,11 @@ def _final_leaves(workdir: Path) -> list[np.ndarray]:
 
 
 def _assert_leaves_close(got, want):
+    # atol: the dense bias feeding BatchNorm has a gradient that is zero up to rounding, so its
+    # value and momentum are ~1e-7 noise that depends on the reduction order.
     assert len(got) == len(want)
     for a, b in zip(got, want):
-        np.testing.assert_allclose(a, np.asarray(b), rtol=2e-5, atol=1e-6)
+        np.testing.assert_allclose(a, np.asarray(b), rtol=2e-5, atol=1e-5)
 
 
 def test_sharded_run_equals_single_device(tmp_path):
@@ -113,16 +115,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_process_run_writes_one_checkpoint(tmp_path):
-    if not hasattr(jax, "distributed") or not hasattr(jax.distributed, "initialize"):
-        pytest.skip("jax.distributed is not available in this JAX version")
+def _launch_two_processes(workdir: Path, num_steps: int) -> list[str]:
+    """Run the script as processes 0 and 1 on localhost; returns their logs."""
     port = _free_port()
-    logs = [tmp_path / f"process_{i}.log" for i in range(2)]
+    logs = [workdir.parent / f"{workdir.name}_{num_steps}_process_{i}.log" for i in range(2)]
     procs = []
     for pid in range(2):
         with open(logs[pid], "w") as log:
             procs.append(subprocess.Popen(
-                [sys.executable, str(SCRIPT), str(tmp_path / "run"), str(STEPS),
+                [sys.executable, str(SCRIPT), str(workdir), str(num_steps),
                  "--num_processes", "2", "--process_id", str(pid), "--port", str(port),
                  "--global_batch", "8"], env=ENV, stdout=log, stderr=subprocess.STDOUT))
     try:
@@ -138,13 +139,24 @@ def test_two_process_run_writes_one_checkpoint(tmp_path):
     assert codes == [0, 0], "\n".join(t[-2000:] for t in text)
     for pid, t in enumerate(text):
         assert f"process {pid}/2: 2 devices, per-device batch 4" in t
+    return text
 
-    run = tmp_path / "run"
-    assert sorted(p.name for p in (run / "checkpoints" / tpt.STAGE).iterdir()) == [str(STEPS)]
-    # Process 1's writer is a NullWriter: one record per step, not two.
-    assert [r["step"] for r in read_metrics(run)] == list(range(1, STEPS + 1))
+
+def test_two_process_run_writes_one_checkpoint_and_resumes(tmp_path):
+    if not hasattr(jax, "distributed") or not hasattr(jax.distributed, "initialize"):
+        pytest.skip("jax.distributed is not available in this JAX version")
+    run, first = tmp_path / "run", 3
+    checkpoints = lambda: sorted(int(p.name) for p in (run / "checkpoints" / tpt.STAGE).iterdir())  # noqa: E731
+    _launch_two_processes(run, first)
+    assert checkpoints() == [first]  # one checkpoint, written together by both processes
+    _launch_two_processes(run, STEPS)  # resumes from step 3 (a multi-host restore)
+    assert checkpoints() == [first, STEPS]
+    # Process 1's writer is a NullWriter, and the second launch resumed instead of restarting:
+    # one record per step.
+    records = read_metrics(run)
+    assert [r["step"] for r in records] == list(range(1, STEPS + 1))
     ref_state, want, want_losses = _single_device_run(STEPS, 8)
-    np.testing.assert_allclose([r["loss"] for r in read_metrics(run)], want_losses, rtol=2e-5)
+    np.testing.assert_allclose([r["loss"] for r in records], want_losses, rtol=2e-5)
     _assert_leaves_close(_final_leaves(run), want)
     restored, meta = Checkpointer(run, tpt.STAGE).restore(ref_state)
     assert meta["processes"] == 2 and meta["step"] == STEPS

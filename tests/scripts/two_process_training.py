@@ -27,7 +27,7 @@ STAGE = "sharded"
 
 
 def build(num_steps: int):
-    """(graphdef, state, tx): tiny_training's model and seed with SGD + momentum.
+    """(graphdef, state, tx): tiny_training's model and seed with SGD + momentum, constant rate.
 
     Not Adam: the dense bias feeding BatchNorm has a gradient that is zero up to rounding, and
     Adam divides it by its own RMS, turning summation-order noise (which a sharded reduction
@@ -37,7 +37,7 @@ def build(num_steps: int):
     from mvkp_jax.train.state import create_train_state
 
     model = tiny_training.TinyNet(nnx.Rngs(0))
-    tx = make_optimizer("sgd", 0.05, steps=num_steps, schedule="cosine")
+    tx = make_optimizer("sgd", 0.05, steps=num_steps)  # constant: resumable to any length
     graphdef, state = create_train_state(model, tx, jax.random.key(42))
     return graphdef, state, tx
 
