@@ -30,7 +30,7 @@ $(TORCH_STAMP):
 	  || echo "torch environment could not be built: torch parity tests will be skipped"
 
 test: venv torch-env
-	$(PY) -m pytest -n 2 tests
+	$(PY) -m pytest -n 2 --dist loadfile tests
 
 demo: venv
 	$(PY) -m experiments.demo --workdir=runs/demo

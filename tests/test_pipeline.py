@@ -1,0 +1,163 @@
+"""End to end on tiny images: both stages, the baseline, evaluation, inference, the CLIs."""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import cv2
+import jax
+import numpy as np
+import pytest
+from flax import nnx
+
+from experiments import predict as predict_cli
+from experiments.configs import smoke
+from mvkp_jax import losses, pipeline
+from mvkp_jax.data.sources import prepare_data
+from mvkp_jax.inference import PoseEstimator
+from mvkp_jax.models.encoder import DescriptorEncoder
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, encoder_config, pose_bins
+from mvkp_jax.train import descriptor as stage1
+from mvkp_jax.train import pose as stage2
+from mvkp_jax.train.checkpoint import CheckpointError
+from mvkp_jax.train.experiment_state import stage_train_state
+from mvkp_jax.train.state import make_train_step
+from mvkp_jax.train.writer import read_metrics
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("smoke")
+    config = smoke.get_config()
+    report = pipeline.train_and_evaluate(config, workdir)
+    return config, workdir, report
+
+
+def test_report_files_and_metrics(trained):
+    config, workdir, report = trained
+    metrics = report["per_class"]["chair"]
+    assert metrics["n"] == len(prepare_data(config, workdir).test)
+    assert 0.0 <= metrics["med_err"] <= 180.0 and 0.0 <= metrics["acc_pi_6"] <= 1.0
+    # The legacy score is the geodesic error / sqrt 2, so its median is smaller.
+    assert report["legacy_sqrt2"]["chair"]["med_err"] == pytest.approx(
+        metrics["med_err"] / np.sqrt(2), rel=1e-6)
+    saved = json.loads((workdir / "report" / "report.json").read_text())
+    assert saved["per_class"]["chair"]["med_err"] == pytest.approx(metrics["med_err"])
+    for rel in report["plots"]:
+        assert (workdir / rel).stat().st_size > 1000, rel
+    assert "| chair |" in (workdir / "report" / "report.md").read_text()
+    for stage in ("descriptor", "pose"):
+        steps = [r["step"] for r in read_metrics(workdir, stage) if "loss" in r]
+        assert steps[-1] == config[stage].steps
+
+
+def test_rerun_of_a_finished_workdir_trains_nothing(trained):
+    config, workdir, _ = trained
+    before = len(read_metrics(workdir))
+    pipeline.train_and_evaluate(config, workdir, evaluate=False)
+    after = read_metrics(workdir)[before:]
+    assert all("loss" not in r for r in after), "a finished stage was trained again"
+
+
+def test_estimator_predicts_what_evaluation_scored(trained):
+    config, workdir, _ = trained
+    estimator = PoseEstimator.from_checkpoint(workdir)
+    images = prepare_data(config, workdir).split_arrays("test")["image"][:3]
+    result = estimator.predict(images)
+    assert set(result) == {"azimuth", "elevation", "tilt", "confidence"}
+    assert np.all((result["azimuth"] >= 0) & (result["azimuth"] < 360))
+    assert np.all((result["confidence"] > 0) & (result["confidence"] <= 1))
+    # uint8 input gives the same answer as the float image it came from.
+    as_uint8 = np.round(images * 255).astype(np.uint8)
+    again = estimator.predict(as_uint8)
+    np.testing.assert_allclose(again["azimuth"], result["azimuth"], atol=1e-3)
+    # Cached template descriptors give the same logits as recomputing them.
+    views = estimator.model.num_views
+    from mvkp_jax.inference import load_template_views
+    t = load_template_views(workdir)
+    assert t["image"].shape[0] == views
+    cached = estimator.logits_fn(images)
+    fresh = estimator.logits_uncached(images, t["image"], t["keypoints"])
+    np.testing.assert_allclose(cached["azimuth"], fresh["azimuth"], atol=1e-5)
+
+
+def test_predict_cli_skips_undecodable_images(trained, tmp_path):
+    config, workdir, _ = trained
+    images = prepare_data(config, workdir).split_arrays("test")["image"][:2]
+    for i, img in enumerate(images):
+        cv2.imwrite(str(tmp_path / f"crop{i}.png"),
+                    cv2.cvtColor((img * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    paths = sorted(str(p) for p in tmp_path.glob("*.png"))
+    out = tmp_path / "pred.jsonl"
+    estimator = PoseEstimator.from_checkpoint(workdir)
+    written, skipped = predict_cli.predict_files(estimator, paths, {}, str(out), 2)
+    assert written == 2 and skipped == [str(tmp_path / "broken.png")]
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [Path(r["image"]).name for r in lines] == ["crop0.png", "crop1.png"]
+    for r in lines:
+        assert set(r) == {"image", "azimuth", "elevation", "tilt", "confidence"}
+    # PNG round trip is lossless up to uint8 quantisation: same answer as in memory.
+    direct = estimator.predict(images)
+    np.testing.assert_allclose([r["azimuth"] for r in lines], direct["azimuth"], atol=1e-2)
+
+
+def test_corrupt_or_missing_checkpoint_errors(trained, tmp_path):
+    _, workdir, _ = trained
+    copy = tmp_path / "copy"
+    shutil.copytree(workdir, copy)
+    for path in (copy / "checkpoints").rglob("*"):
+        if path.is_file() and path.parts[-2] != "meta" and "pose" in str(path):
+            path.write_bytes(b"\0" * 8)
+    with pytest.raises(CheckpointError, match="pose"):
+        PoseEstimator.from_checkpoint(copy)
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        PoseEstimator.from_checkpoint(tmp_path / "nothing_here")
+
+
+def test_baseline_trains_and_evaluates(tmp_path):
+    config = smoke.get_config()
+    config.method = "baseline"
+    config.descriptor.steps = 2
+    config.pose.steps = 2
+    report = pipeline.train_and_evaluate(config, tmp_path)
+    assert report["method"] == "baseline"
+    assert 0.0 <= report["per_class"]["chair"]["med_err"] <= 180.0
+    steps = [r["step"] for r in read_metrics(tmp_path, "baseline") if "loss" in r]
+    assert steps[-1] == 4  # the method's budget: descriptor + pose steps
+
+
+def _fit(model, config, stage, loss_fn, batch, steps):
+    graphdef, state, tx = stage_train_state(config, model, stage)
+    step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    losses_seen = []
+    for _ in range(steps):
+        state, metrics = step(state, batch)
+        losses_seen.append(float(metrics["loss"]))
+    return losses_seen
+
+
+def test_both_stages_overfit_a_small_batch(trained):
+    config, workdir, _ = trained
+    config = smoke.get_config()
+    config.descriptor.schedule = config.pose.schedule = "constant"
+    config.pose.weight_decay = 0.0
+    data = prepare_data(config, workdir)
+    images = data.train.batch(np.arange(4))
+    pool = {k: v[:4] for k, v in data.template_pool.items()}
+
+    encoder = DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(0))
+    loss_fn = stage1.make_descriptor_loss_fn(
+        losses.get_loss("contrastive", hard_fraction=0.0), stride=4)
+    seen = _fit(encoder, config, "descriptor", loss_fn, stage1.make_pair_batch(images, pool), 25)
+    assert seen[-1] < 0.6 * seen[0], seen
+
+    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(1))
+    views = data.template_views
+    desc = model.template_descriptors(views["image"], views["keypoints"])
+    pose_loss = losses.get_pose_loss("cross_entropy")
+    loss_fn = stage2.make_pose_loss_fn(pose_loss, pose_bins(config), finetune_encoder=False)
+    batch = {"image": images["image"], "angles": images["angles"], "template_desc": desc}
+    seen = _fit(model, config, "pose", loss_fn, batch, 25)
+    assert seen[-1] < 0.5 * seen[0], seen
