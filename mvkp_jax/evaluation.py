@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from mvkp_jax import correspondence, plots
+from mvkp_jax import plots
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.metrics import format_metrics_table, pose_errors_deg, viewpoint_metrics
 from mvkp_jax.models.pose_model import ViewpointBaseline, pose_bins
@@ -62,13 +62,12 @@ def correspondence_overlays(estimator, images: np.ndarray, out_dir: Path,
     m, n = estimator.template_desc.shape[:2]
     schema = get_schema(category)
     keypoint_ids = list(range(0, n, max(1, n // OVERLAY_KEYPOINTS)))[:OVERLAY_KEYPOINTS]
+    maps_fn = jax.jit(lambda x: model.correspondence_maps(model.encoder(x),
+                                                          estimator.template_desc))
+    all_maps = np.asarray(maps_fn(jnp.asarray(images[:NUM_OVERLAYS])))  # (K, h, w, m*N)
     paths = []
     for i, image in enumerate(images[:NUM_OVERLAYS]):
-        desc = model.encoder(jnp.asarray(image[None]))
-        maps = correspondence.correspondence_maps(
-            desc, estimator.template_desc, variant=model.variant,
-            temperature=model.temperature)[0]                     # (h, w, m*N)
-        maps = np.asarray(maps).reshape(*maps.shape[:2], m, n).transpose(2, 3, 0, 1)
+        maps = all_maps[i].reshape(*all_maps.shape[1:3], m, n).transpose(2, 3, 0, 1)
         paths.append(plots.plot_correspondence(
             image, maps[:, keypoint_ids], list(templates["image"]),
             list(templates["keypoints"]), keypoint_ids, out_dir / f"correspondence_{i}.png",

@@ -89,12 +89,17 @@ class CorrespondencePoseModel(nnx.Module):
         if template_desc.shape != expected:
             raise ValueError(f"template_desc must be {expected} (views, keypoints, d); got "
                              f"{template_desc.shape}")
-        maps = correspondence.correspondence_maps(
+        maps = self.correspondence_maps(query_desc, template_desc, template_mask)
+        query = query_desc if self.pose_net.use_query_branch else None
+        return self.pose_net(maps, query, train=train, key=key)
+
+    def correspondence_maps(self, query_desc: jax.Array, template_desc: jax.Array,
+                            template_mask: jax.Array | None = None) -> jax.Array:
+        """mvK (B, h', w', m*N) of (B, h, w, d) query maps against (m, N, d) descriptors."""
+        return correspondence.correspondence_maps(
             query_desc, template_desc, variant=self.variant, temperature=self.temperature,
             keypoint_mask=template_mask,
             resize_to=self.resize_to if self.variant == "authors" else None)
-        query = query_desc if self.pose_net.use_query_branch else None
-        return self.pose_net(maps, query, train=train, key=key)
 
     def __call__(self, images: jax.Array, template_desc: jax.Array,
                  template_mask: jax.Array | None = None, *, train: bool = False,
