@@ -24,6 +24,7 @@ import numpy as np
 
 from mvkp_jax import keypoints as kp_lib
 from mvkp_jax import preprocess
+from mvkp_jax.data import sampling
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -130,10 +131,7 @@ class RealDataset:
         Batches run through one permutation per epoch (drawn from ``(seed, epoch)``), so a
         resumed run sees the batches an uninterrupted one would.
         """
-        n = len(self)
-        epochs, offsets = np.divmod(np.arange(step * batch_size, (step + 1) * batch_size), n)
-        return np.array([np.random.default_rng([seed, int(e)]).permutation(n)[o]
-                         for e, o in zip(epochs, offsets)], dtype=np.int64)
+        return sampling.indices_for_step(len(self), step, batch_size, seed=seed)
 
     def batch_for_step(self, step: int, batch_size: int, *, seed: int = 0
                        ) -> dict[str, np.ndarray]:

@@ -74,3 +74,17 @@ class ArrayDataset:
     def batch(self, indices: Sequence[int]) -> dict[str, np.ndarray]:
         idx = np.asarray(indices, dtype=np.int64)
         return {k: v[idx] for k, v in self.arrays.items()}
+
+
+class SubsetDataset:
+    """The items ``indices`` of ``dataset`` (e.g. only the pose-labelled ones)."""
+
+    def __init__(self, dataset: Dataset, indices: Sequence[int]):
+        self.dataset = dataset
+        self.indices = np.asarray(indices, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def batch(self, indices: Sequence[int]) -> dict[str, np.ndarray]:
+        return self.dataset.batch(self.indices[np.asarray(indices, dtype=np.int64)])

@@ -20,7 +20,7 @@ from absl import logging
 
 from mvkp_jax import geometry
 from mvkp_jax.data import synthetic
-from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset
+from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset, SubsetDataset
 
 REGIMES = ("N", "D")
 
@@ -57,8 +57,19 @@ class ExperimentData:
         return self.train if self.clean is None else ConcatDataset([self.train, self.clean])
 
     def pose_images(self) -> Dataset:
-        """Images with pose labels for stage 2 and the baseline."""
-        return self.descriptor_images()
+        """Images with pose labels for stage 2 and the baseline (pose-less ones dropped)."""
+        parts = []
+        for part in (self.train, self.clean):
+            if part is None:
+                continue
+            objects = getattr(part, "objects", None)  # real datasets say which have a pose
+            if objects is not None:
+                part = SubsetDataset(part, [i for i, o in enumerate(objects) if o.has_pose])
+            parts.append(part)
+        if not sum(len(p) for p in parts):
+            raise ValueError("no training image has a pose label (Keypoint-5 has none): "
+                             "stage 2 needs e.g. data.source=pascal3d or objectnet3d")
+        return parts[0] if len(parts) == 1 else ConcatDataset(parts)
 
     def descriptor_eval_pairs(self, *, seed: int, max_pairs: int = 64) -> dict[str, np.ndarray]:
         """Held-out (val image, template render) pairs for PCK of nearest-neighbour matches."""

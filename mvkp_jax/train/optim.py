@@ -28,8 +28,9 @@ def _step_schedule(lr: float, steps: int, *, every: int = 0, factor: float = 0.1
 SCHEDULES: dict[str, Callable[..., optax.Schedule]] = {
     "constant": lambda lr, steps, **_: optax.constant_schedule(lr),
     "step": _step_schedule,
-    "cosine": lambda lr, steps, warmup=0, **_: optax.warmup_cosine_decay_schedule(
-        0.0 if warmup else lr, lr, max(warmup, 0), max(steps, warmup + 1), lr * 0.01),
+    "cosine": lambda lr, steps, warmup=0, **_: (
+        optax.warmup_cosine_decay_schedule(0.0, lr, warmup, max(steps, warmup + 1), lr * 0.01)
+        if warmup > 0 else optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.01)),
 }
 
 
