@@ -31,7 +31,7 @@ from mvkp_jax.train.writer import MetricWriter, read_metrics
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests" / "scripts"))
-import tiny_training  # noqa: E402
+import tiny_training
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu"}
 
@@ -44,12 +44,12 @@ def _make_immutable(path: Path) -> bool:
         path.chmod(0o555)
         return True
     return shutil.which("chattr") is not None and subprocess.run(
-        ["chattr", "+i", str(path)], capture_output=True).returncode == 0
+        ["chattr", "+i", str(path)], capture_output=True, check=False).returncode == 0
 
 
 def _make_mutable(path: Path) -> None:
     if os.geteuid() == 0:
-        subprocess.run(["chattr", "-i", str(path)], capture_output=True)
+        subprocess.run(["chattr", "-i", str(path)], capture_output=True, check=False)
     path.chmod(0o755)
 
 
@@ -94,7 +94,7 @@ def test_unknown_config_field_fails_before_data(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "experiments.train", "--config=experiments/configs/smoke.py",
          "--config.model.bogus=1", f"--workdir={workdir}", "--noevaluate"],
-        cwd=REPO, env=ENV, capture_output=True, text=True, timeout=120)
+        cwd=REPO, env=ENV, check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "bogus" in proc.stderr.strip().splitlines()[-1], proc.stderr[-1500:]
     assert not workdir.exists()
@@ -183,7 +183,7 @@ def test_predict_cli_with_an_empty_image_folder(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "experiments.predict", f"--workdir={tmp_path / 'none'}",
          f"--images={tmp_path / 'empty' / '*.png'}", f"--output={tmp_path / 'p.jsonl'}"],
-        cwd=REPO, env=ENV, capture_output=True, text=True, timeout=120)
+        cwd=REPO, env=ENV, check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "matches no file" in proc.stderr and "empty" in proc.stderr, proc.stderr[-1500:]
     assert not (tmp_path / "p.jsonl").exists()
@@ -233,9 +233,9 @@ def test_huge_learning_rate_stops_at_the_first_non_finite_step(tmp_path):
             break
     state, step = fresh()
     loop = LoopConfig(num_steps=steps, log_every=1, checkpoint_every=1, progress=False)
-    kwargs = dict(stage="lr", train_step=step, batch_fn=tiny_training.batch_fn, loop=loop,
-                  checkpointer=Checkpointer(tmp_path, "lr"), writer=MetricWriter(tmp_path),
-                  meta={})
+    kwargs = {"stage": "lr", "train_step": step, "batch_fn": tiny_training.batch_fn,
+              "loop": loop, "checkpointer": Checkpointer(tmp_path, "lr"),
+              "writer": MetricWriter(tmp_path), "meta": {}}
     if first_bad is None:  # the run survives: every logged loss must then be finite
         run_loop(state=state, **kwargs)
         assert all(np.isfinite(r["loss"]) for r in read_metrics(tmp_path, "lr"))

@@ -23,8 +23,8 @@ from mvkp_jax.train.writer import MetricWriter, NullWriter, read_metrics
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "tests" / "scripts" / "two_process_training.py"
 sys.path.insert(0, str(SCRIPT.parent))
-import tiny_training  # noqa: E402
-import two_process_training as tpt  # noqa: E402
+import tiny_training
+import two_process_training as tpt
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu"}
 STEPS = 5
@@ -57,7 +57,7 @@ def _assert_leaves_close(got, want):
 def test_sharded_run_equals_single_device(tmp_path):
     proc = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path), str(STEPS),
                            "--cpu_devices", "4", "--global_batch", "8"],
-                          env=ENV, capture_output=True, text=True, timeout=180)
+                          env=ENV, check=False, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4 devices, per-device batch 2" in proc.stdout
     _, want, want_losses = _single_device_run(STEPS, 8)
@@ -97,7 +97,7 @@ print(json.dumps(out))
 
 def test_batch_split_and_indivisible_batch_error():
     proc = subprocess.run([sys.executable, "-c", FOUR_DEVICE_CHECKS], cwd=SCRIPT.parent,
-                          env=ENV, capture_output=True, text=True, timeout=120)
+                          env=ENV, check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["devices"] == 4 and out["per_device"] == 2
@@ -146,7 +146,10 @@ def test_two_process_run_writes_one_checkpoint_and_resumes(tmp_path):
     if not hasattr(jax, "distributed") or not hasattr(jax.distributed, "initialize"):
         pytest.skip("jax.distributed is not available in this JAX version")
     run, first = tmp_path / "run", 3
-    checkpoints = lambda: sorted(int(p.name) for p in (run / "checkpoints" / tpt.STAGE).iterdir())  # noqa: E731
+
+    def checkpoints():
+        return sorted(int(p.name) for p in (run / "checkpoints" / tpt.STAGE).iterdir())
+
     _launch_two_processes(run, first)
     assert checkpoints() == [first]  # one checkpoint, written together by both processes
     _launch_two_processes(run, STEPS)  # resumes from step 3 (a multi-host restore)

@@ -19,14 +19,16 @@ feeds ITS rows of the global batch to ``shard_batch``, and calls the step and th
 from __future__ import annotations
 
 import os
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import jax
 import numpy as np
 import optax
 from absl import flags, logging
 from flax import nnx
-from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import AxisType, Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from mvkp_jax.train.state import LossFn, TrainState, make_train_step
 from mvkp_jax.train.writer import MetricWriter, NullWriter

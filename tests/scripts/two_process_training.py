@@ -21,7 +21,7 @@ import numpy as np
 from flax import nnx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import tiny_training  # noqa: E402
+import tiny_training
 
 STAGE = "sharded"
 
