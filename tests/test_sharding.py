@@ -91,17 +91,26 @@ for name, call in [
     except ValueError as err:
         errors[name] = str(err)
 out["errors"] = errors
+graphdef, state, tx = tpt.build(3)
+step = sharding.make_sharded_train_step(graphdef=graphdef, tx=tx, loss_fn=tiny_training.loss_fn,
+                                        mesh=mesh)
+state = sharding.replicate_state(state, mesh)
+for s in range(3):
+    state, metrics = step(state, tpt.global_batch(s, 8))  # host batches go through shard_batch
+out["compiles"] = step.jitted._cache_size()
+out["state_replicated"] = all(x.sharding.is_fully_replicated for x in jax.tree.leaves(state))
 print(json.dumps(out))
 """
 
 
-def test_batch_split_and_indivisible_batch_error():
+def test_batch_split_compile_once_and_indivisible_batch_error():
     proc = subprocess.run([sys.executable, "-c", FOUR_DEVICE_CHECKS], cwd=SCRIPT.parent,
                           env=ENV, check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["devices"] == 4 and out["per_device"] == 2
     assert out["shards"] == [[2, 4]] and out["global"] == [8, 4] and out["rows_match"]
+    assert out["compiles"] == 1 and out["state_replicated"]
     errors = out["errors"]
     assert set(errors) == {"per_device", "shard", "step"}, errors
     assert "6" in errors["per_device"] and "4 devices" in errors["per_device"]
