@@ -31,8 +31,9 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -49,8 +50,12 @@ from mvkp_jax.decoding import encode_angles
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.losses.pose import POSE_LOSS_KINDS
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import (CorrespondencePoseModel, correspondence_size,
-                                        encoder_config, pose_bins)
+from mvkp_jax.models.pose_model import (
+    CorrespondencePoseModel,
+    correspondence_size,
+    encoder_config,
+    pose_bins,
+)
 from mvkp_jax.train.descriptor import make_descriptor_loss_fn
 from mvkp_jax.train.experiment_state import stage_train_state
 from mvkp_jax.train.pose import make_pose_loss_fn
@@ -75,7 +80,8 @@ class Case:
       templates: descriptor stage: template renders in the encoder call (None = batch, the
         Siamese pair batch).
       image_size: input side (None: the config's data.image_size).
-      max_repeat: cap on timed steps (the paper preset's steps take seconds here).
+      max_repeat: cap on timed steps, and one round only (the paper preset's steps take
+        seconds here).
     """
 
     name: str
@@ -309,7 +315,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error(f"--cases: unknown {unknown}; valid: {sorted(CASES)}")
     args.case_list = [CASES[n] for n in names]
     args.rounds = args.rounds or (1 if args.quick else 2)
-    args.timing = dict(warmup=1, repeat=2) if args.quick else dict(warmup=2, repeat=7)
+    args.timing = {"warmup": 1, "repeat": 2} if args.quick else {"warmup": 1, "repeat": 5}
     args.split = not args.quick
     return args
 
@@ -321,8 +327,8 @@ def xla_sweep(cases: Sequence[Case], timing: dict[str, int]) -> list[dict[str, A
         env = {**os.environ, "XLA_FLAGS": flags}
         cmd = [sys.executable, "-m", "benchmarks.train_step", "--child", "--cases",
                ",".join(c.name for c in cases)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT,
-                              timeout=1800)
+        proc = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env,
+                              cwd=REPO_ROOT, timeout=1800)
         row: dict[str, Any] = {"xla_flags": flags or "(default)"}
         if proc.returncode != 0:
             row["error"] = proc.stderr.strip().splitlines()[-1][:200] if proc.stderr else "?"
@@ -342,6 +348,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                           for c in args.case_list}))
         return
     use_torch = not args.no_torch and torch_python() is not None
+    # torch's OpenMP threads spin at barriers; on an oversubscribed (shared) machine that
+    # made its 2-thread step 5-10x slower than 1 thread. Passive waiting is its best setting.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     # torch at all cores (the brief's setting) and, on a multi-core machine, at one thread.
     torch_threads = sorted({threads, 1}, reverse=True) if use_torch else []
     if args.quick:
@@ -357,6 +366,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     for r in range(args.rounds):
         for case in args.case_list:
+            if r and case.max_repeat is not None:
+                continue   # the slow (paper) case gets one round
             config = case_config(case)
             batch = make_batch(case, config)
             timing = case_timing(case, args.timing)
@@ -377,6 +388,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(format_table(rows))
     extra: dict[str, Any] = {"threads": threads, "rounds": args.rounds, **args.timing,
                              "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+                             "load_average": os.getloadavg(),
                              "param_counts": counts}
     if args.split:
         split = [split_row(c.name, impl, best[impl, c.name]) for c in args.case_list

@@ -141,7 +141,7 @@ class PoseNetwork(nn.Module):
         super().__init__()
 
         def c(n):
-            return max(4, int(round(n * width)))
+            return max(4, round(n * width))
 
         self.corr = nn.Sequential(PoseInception(num_maps, c(320)), PoseInception(c(320), c(128)))
         self.query = nn.Sequential(PoseInception(descriptor_dim, c(256)),
@@ -183,7 +183,7 @@ def sample_points(desc, xy, stride):
 def contrastive_loss(desc1, desc2, p1, p2, valid, *, stride, margin, hard_fraction,
                      hard_min_cells):
     """The project's UCN contrastive loss (one random derangement, hard nearest negatives)."""
-    b, d, h, w = desc2.shape
+    _b, d, _h, w = desc2.shape
     f1, f2 = sample_points(desc1, p1, stride), sample_points(desc2, p2, stride)
     pos_sq = ((f1 - f2) ** 2).sum(-1)
     order = torch.argsort(torch.where(valid, torch.rand(valid.shape), 2.0), dim=-1)
@@ -280,7 +280,8 @@ def build(args: dict, data) -> tuple[dict, nn.Module, torch.optim.Optimizer, cal
 
 
 def main(in_path: str, out_path: str, args_path: str) -> None:
-    args = json.loads(open(args_path).read())
+    with open(args_path) as f:
+        args = json.load(f)
     torch.set_num_threads(int(args.get("threads", 1)))
     torch.manual_seed(0)
     with np.load(in_path) as f:

@@ -1,0 +1,202 @@
+"""Inference latency of ``PoseEstimator``: cached template descriptors vs recomputing them.
+
+    python -m benchmarks.inference [--quick]
+
+The estimator is built without training (random init, CPU preset widths) from
+``CorrespondencePoseModel(config)`` and template views rendered by
+``render_template_views("chair", m, size)``. For each case it times the logits path
+(encoder on the query, correspondence maps, pose network):
+
+* ``cached``: ``PoseEstimator.logits_fn`` (template descriptors computed once, at build);
+* ``uncached``: template descriptors recomputed every call, as ONE jitted function
+  (encoder on query + m templates, maps, pose network): the fair recompute baseline;
+* ``uncached_project``: ``PoseEstimator.logits_uncached`` as it is.
+
+Cases: batch 1 and 8 at m = 3, 96 px; m = 1..7 (batch 1, 96 px); input 96..224 px (batch 1,
+m = 3). Rows {case, cached_us, uncached_us, speedup, per_image_ms, images_per_s, ...}.
+Writes ``benchmarks/results/inference.json`` and ``inference.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from flax import nnx
+
+from benchmarks.harness import RESULTS_DIR, format_table, median_us, write_results
+from experiments.configs import default as default_config
+from mvkp_jax import runtime
+from mvkp_jax.data.synthetic import render_template_views
+from mvkp_jax.inference import PoseEstimator
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
+
+# The authors' released PyTorch pose network alone, per image, on this machine (the issue).
+AUTHORS_POSE_NET_MS = 2260.0
+
+
+def make_config(num_views: int, image_size: int) -> ml_collections.ConfigDict:
+    """The default (CPU preset) config with ``num_views`` templates at ``image_size`` px."""
+    if num_views < 1 or image_size < 16:
+        raise ValueError(f"need num_views >= 1 and image_size >= 16; got {num_views}, "
+                         f"{image_size}")
+    config = default_config.get_config()
+    config.model.num_views = num_views
+    config.data.image_size = image_size
+    return config
+
+
+def build_estimator(config: ml_collections.ConfigDict
+                    ) -> tuple[PoseEstimator, dict[str, np.ndarray]]:
+    """An untrained estimator and the template views it caches."""
+    m, size = int(config.model.num_views), int(config.data.image_size)
+    templates = render_template_views(config.category, m, size,
+                                      elevation=float(config.model.template_elevation))
+    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+    return PoseEstimator(config, model, templates), templates
+
+
+def make_recompute_fn(estimator: PoseEstimator):
+    """One jitted ``(images, template_images, template_keypoints) -> logits`` that recomputes
+    the template descriptors inside the same XLA program."""
+    graphdef, state = nnx.split(estimator.model)
+
+    @jax.jit
+    def logits(state, images, template_images, template_keypoints):
+        model = nnx.merge(graphdef, state)
+        return model(images, model.template_descriptors(template_images, template_keypoints))
+
+    return lambda *args: logits(state, *args)
+
+
+def time_case(estimator: PoseEstimator, templates: dict[str, np.ndarray], batch: int,
+              *, project_uncached: bool = True, **timing: Any) -> dict[str, float]:
+    """Median microseconds per call of each variant on a random (batch, S, S, 3) input."""
+    size = estimator.image_size
+    images = jnp.asarray(np.random.default_rng(0).random((batch, size, size, 3), np.float32))
+    t_images = jnp.asarray(templates["image"], jnp.float32)
+    t_keypoints = jnp.asarray(templates["keypoints"], jnp.float32)
+    recompute = make_recompute_fn(estimator)
+    cached = estimator.logits_fn(images)
+    fused = recompute(images, t_images, t_keypoints)
+    # Same network, same inputs: recomputing the descriptors must give the cached logits.
+    for head in cached:
+        np.testing.assert_allclose(np.asarray(fused[head]), np.asarray(cached[head]),
+                                   rtol=1e-4, atol=1e-4, err_msg=f"{head} logits")
+    graphdef, state = nnx.split(estimator.model.encoder)
+    encode = jax.jit(lambda s, x: nnx.merge(graphdef, s)(x))
+    out = {"encoder_us": median_us(lambda: encode(state, images).block_until_ready(), **timing),
+           "cached_us": median_us(lambda: jax.block_until_ready(estimator.logits_fn(images)),
+                                  **timing),
+           "uncached_us": median_us(lambda: jax.block_until_ready(
+               recompute(images, t_images, t_keypoints)), **timing)}
+    if project_uncached:
+        # Fewer repeats: this path re-traces its template function on every call.
+        out["uncached_project_us"] = median_us(lambda: jax.block_until_ready(
+            estimator.logits_uncached(images, t_images, t_keypoints)), warmup=1,
+            repeat=max(3, timing.get("repeat", 3) // 4))
+    return out
+
+
+def make_row(case: str, group: str, batch: int, num_views: int, image_size: int,
+             t: dict[str, float]) -> dict[str, Any]:
+    """Result row; ``per_image_ms`` and ``images_per_s`` are those of the cached path,
+    ``encoder_us`` the query encoder alone (the rest is maps + pose network)."""
+    row = {"case": case, "group": group, "batch": batch, "m": num_views,
+           "image_size": image_size, "cached_us": t["cached_us"],
+           "uncached_us": t["uncached_us"], "speedup": t["uncached_us"] / t["cached_us"],
+           "per_image_ms": t["cached_us"] / batch / 1e3,
+           "images_per_s": batch / (t["cached_us"] * 1e-6),
+           "uncached_per_image_ms": t["uncached_us"] / batch / 1e3,
+           "encoder_us": t["encoder_us"], "maps_and_pose_us": t["cached_us"] - t["encoder_us"]}
+    if "uncached_project_us" in t:
+        row["uncached_project_us"] = t["uncached_project_us"]
+    return row
+
+
+def case_list(quick: bool) -> list[tuple[str, int, int, int]]:
+    """(group, batch, m, image size) of every case, without duplicates."""
+    cases = [("batch", 1, 3, 96), ("batch", 8, 3, 96)]
+    if not quick:
+        cases += [("views", 1, m, 96) for m in range(1, 8) if m != 3]
+        cases += [("size", 1, 3, s) for s in (128, 160, 192, 224)]
+    return cases
+
+
+def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Per-image latency (batch 1) vs m and vs input size, cached and recomputed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    b1 = [r for r in rows if r["batch"] == 1]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, key, fixed, label in ((axes[0], "m", ("image_size", 96), "template views m"),
+                                  (axes[1], "image_size", ("m", 3), "input size (px)")):
+        sel = sorted((r for r in b1 if r[fixed[0]] == fixed[1]), key=lambda r: r[key])
+        xs = [r[key] for r in sel]
+        ax.plot(xs, [r["cached_us"] / 1e3 for r in sel], "o-", label="cached descriptors")
+        ax.plot(xs, [r["uncached_us"] / 1e3 for r in sel], "s--", label="recomputed per call")
+        ax.set(xlabel=label, ylabel="latency per image (ms, batch 1)",
+               title=f"{fixed[0]} = {fixed[1]}")
+        ax.set_xticks(xs)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("PoseEstimator logits path, CPU preset (untrained)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="batch 1 and 8 at m = 3, 96 px only (< 90 s)")
+    parser.add_argument("--no-project-uncached", action="store_true",
+                        help="skip PoseEstimator.logits_uncached (it re-traces every call)")
+    args = parser.parse_args(argv)
+    args.timing = {"warmup": 2, "repeat": 10} if args.quick else {"warmup": 3, "repeat": 30}
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    runtime.enable_compilation_cache()
+    rows = []
+    estimators: dict[tuple[int, int], tuple[PoseEstimator, dict]] = {}
+    for group, batch, m, size in case_list(args.quick):
+        if (m, size) not in estimators:
+            estimators = {(m, size): build_estimator(make_config(m, size))}   # keep one alive
+        estimator, templates = estimators[m, size]
+        t = time_case(estimator, templates, batch,
+                      project_uncached=not args.no_project_uncached, **args.timing)
+        rows.append(make_row(f"B={batch} m={m} {size}px", group, batch, m, size, t))
+        print(format_table(rows[-1:]), flush=True)
+    print(format_table(rows))
+    ref = next(r for r in rows if (r["batch"], r["m"], r["image_size"]) == (1, 3, 96))
+    targets = {"speedup_m3_b1": ref["speedup"], "speedup_target": 3.0,
+               "latency_b1_ms": ref["per_image_ms"], "latency_target_ms": 50.0,
+               "authors_pose_net_ms": AUTHORS_POSE_NET_MS}
+    print(f"m=3 batch 1: cached {ref['per_image_ms']:.1f} ms/image (target <= 50), "
+          f"{ref['speedup']:.2f}x faster than recomputing (target >= 3); the authors' PyTorch "
+          f"pose network alone: {AUTHORS_POSE_NET_MS:.0f} ms")
+    path = write_results("inference", rows, extra={
+        "timing": args.timing, "targets": targets, "threads": len(os.sched_getaffinity(0)),
+        "load_average": os.getloadavg()})
+    if not args.quick:
+        print(f"wrote {plot(rows, RESULTS_DIR / 'inference.png')}")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
