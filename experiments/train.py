@@ -7,25 +7,38 @@
 Re-running the same command resumes from the last checkpoint of the unfinished stage.
 """
 
+import sys
+
 from absl import app, flags
 from ml_collections import config_flags
 
 from mvkp_jax import pipeline, runtime
+from mvkp_jax.train import sharding
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/default.py",
                                           "Experiment config file.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for data, checkpoints and reports.",
                                required=True)
 _EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split after training.")
+sharding.define_distributed_flags()
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    sharding.initialize_from_flags()
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value)
 
 
+def _parse_flags(argv):
+    try:
+        return flags.FLAGS(argv)
+    except (AttributeError, KeyError) as err:  # ml_collections: an unknown --config.<field>
+        bad = [a.split("=")[0] for a in argv[1:] if a.startswith("--config.")]
+        sys.exit(f"FATAL: unknown config field among {bad}: {err}")
+
+
 if __name__ == "__main__":
-    app.run(main)
+    app.run(main, flags_parser=_parse_flags)

@@ -25,6 +25,7 @@ from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import pose as stage2
+from mvkp_jax.train import sharding
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import save_config, stage_steps, stage_train_state
 from mvkp_jax.train.loop import LoopConfig, run_loop
@@ -48,6 +49,30 @@ def _loop(config, section, stage: str, *, best_metric: str | None) -> LoopConfig
                       progress=bool(config.progress))
 
 
+class _Distributed:
+    """One device: the plain jitted step. Several (or several processes): the same step
+    data-parallel over a ``data`` mesh, each process loading only its rows of each batch."""
+
+    def __init__(self):
+        self.mesh = sharding.make_data_mesh() if jax.device_count() > 1 else None
+
+    def train_step(self, *, graphdef, tx, loss_fn, replicated_keys=()):
+        if self.mesh is None:
+            return make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+        return sharding.make_sharded_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn,
+                                                mesh=self.mesh,
+                                                replicated_keys=replicated_keys)
+
+    def state(self, state):
+        return state if self.mesh is None else sharding.replicate_state(state, self.mesh)
+
+    def local_rows(self, indices: np.ndarray) -> np.ndarray:
+        """This process's share of a global batch's item indices."""
+        if jax.process_count() == 1:
+            return indices
+        return np.array_split(indices, jax.process_count())[jax.process_index()]
+
+
 def _rng(config, stage: str, step: int) -> np.random.Generator:
     return np.random.default_rng([int(config.seed), zlib.crc32(stage.encode()), int(step)])
 
@@ -66,14 +91,17 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
     contrastive = losses.get_loss(config.descriptor.loss, **dict(config.descriptor.loss_kwargs))
     loss_fn = stage1.make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride,
                                              augment=_augment(config))
-    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    dist = _Distributed()
+    train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
     bs = int(config.descriptor.batch_size)
     pool = data.template_pool
     train_images = data.descriptor_images()
 
     def batch_fn(step):
-        idx = indices_for_step(len(train_images), step, bs, seed=int(config.seed))
-        t_idx = _rng(config, "descriptor", step).integers(0, len(pool["image"]), bs)
+        idx = dist.local_rows(indices_for_step(len(train_images), step, bs,
+                                               seed=int(config.seed)))
+        t_idx = dist.local_rows(_rng(config, "descriptor", step).integers(
+            0, len(pool["image"]), bs))
         templates = {k: v[t_idx] for k, v in pool.items()}
         return stage1.make_pair_batch(train_images.batch(idx), templates)
 
@@ -91,7 +119,7 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
         return stage1.pck(errors, eval_pairs["valid"], tuple(config.descriptor.pck_thresholds))
 
     checkpointer = Checkpointer(workdir, "descriptor", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="descriptor", state=state, train_step=train_step, batch_fn=batch_fn,
+    state = run_loop(stage="descriptor", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
                      loop=_loop(config, config.descriptor, "descriptor", best_metric=None),
                      checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
                      meta={"config": config.to_dict()})
@@ -105,6 +133,14 @@ def _encoder_cfg(config):
 
 
 # ----------------------------------------------------------------------------- stage 2
+
+
+def _val_metrics(logits_fn, data: ExperimentData, config) -> dict[str, Any]:
+    """``viewpoint_metrics`` of ``logits_fn`` (images -> logits) on the validation split."""
+    val = data.val_arrays()
+    pred, _ = stage2.predict_angles(logits_fn, val["image"], pose_bins(config),
+                                    batch_size=EVAL_BATCH, method=str(config.pose.decode))
+    return stage2.score_predictions(pred, val["angles"])[1]
 
 
 def _template_arrays(data: ExperimentData) -> tuple[jax.Array, jax.Array]:
@@ -123,7 +159,10 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
     pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
     loss_fn = stage2.make_pose_loss_fn(pose_loss, bins, finetune_encoder=finetune,
                                        augment=_augment(config))
-    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    dist = _Distributed()
+    shared = ("template_images", "template_keypoints") if finetune else ("template_desc",)
+    train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn,
+                                 replicated_keys=shared)
     t_images, t_keypoints = _template_arrays(data)
     template_fn = jax.jit(lambda p, r, i, k: nnx.merge(graphdef, p, r).template_descriptors(i, k))
     frozen_desc = None if finetune else template_fn(state.params, state.rest, t_images,
@@ -132,8 +171,8 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
     pose_images = data.pose_images()
 
     def batch_fn(step):
-        batch = pose_images.batch(
-            indices_for_step(len(pose_images), step, bs, seed=int(config.seed)))
+        batch = pose_images.batch(dist.local_rows(
+            indices_for_step(len(pose_images), step, bs, seed=int(config.seed))))
         out = {"image": batch["image"], "angles": batch["angles"]}
         if finetune:
             out.update(template_images=t_images, template_keypoints=t_keypoints)
@@ -147,14 +186,10 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
 
     def eval_fn(st):
         desc = template_fn(st.params, st.rest, t_images, t_keypoints)
-        val = data.val_arrays()
-        pred, _ = stage2.predict_angles(lambda x: logits(st.params, st.rest, x, desc),
-                                        val["image"], bins, batch_size=EVAL_BATCH,
-                                        method=str(config.pose.decode))
-        return stage2.score_predictions(pred, val["angles"])[1]
+        return _val_metrics(lambda x: logits(st.params, st.rest, x, desc), data, config)
 
     checkpointer = Checkpointer(workdir, "pose", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="pose", state=state, train_step=train_step, batch_fn=batch_fn,
+    state = run_loop(stage="pose", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
                      loop=_loop(config, config.pose, "pose", best_metric="med_err"),
                      checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
                      meta={"config": config.to_dict()})
@@ -172,13 +207,14 @@ def train_baseline_stage(config, workdir: Path, data: ExperimentData, writer: Me
     bins = pose_bins(config)
     pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
     loss_fn = stage2.make_baseline_loss_fn(pose_loss, bins, augment=_augment(config))
-    train_step = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
+    dist = _Distributed()
+    train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
     bs = int(config.pose.batch_size)
     pose_images = data.pose_images()
 
     def batch_fn(step):
-        batch = pose_images.batch(
-            indices_for_step(len(pose_images), step, bs, seed=int(config.seed)))
+        batch = pose_images.batch(dist.local_rows(
+            indices_for_step(len(pose_images), step, bs, seed=int(config.seed))))
         return {"image": batch["image"], "angles": batch["angles"]}
 
     @jax.jit
@@ -186,14 +222,10 @@ def train_baseline_stage(config, workdir: Path, data: ExperimentData, writer: Me
         return nnx.merge(graphdef, params, rest)(images)
 
     def eval_fn(st):
-        val = data.val_arrays()
-        pred, _ = stage2.predict_angles(lambda x: logits(st.params, st.rest, x), val["image"],
-                                        bins, batch_size=EVAL_BATCH,
-                                        method=str(config.pose.decode))
-        return stage2.score_predictions(pred, val["angles"])[1]
+        return _val_metrics(lambda x: logits(st.params, st.rest, x), data, config)
 
     checkpointer = Checkpointer(workdir, "baseline", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="baseline", state=state, train_step=train_step, batch_fn=batch_fn,
+    state = run_loop(stage="baseline", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
                      loop=_loop(config, config.pose, "baseline", best_metric="med_err"),
                      checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
                      meta={"config": config.to_dict()})
@@ -227,7 +259,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *
     workdir = Path(workdir).resolve()
     check_workdir(workdir)
     save_config(config, workdir)
-    writer = MetricWriter(workdir, tensorboard=bool(config.tensorboard))
+    writer = sharding.make_writer(workdir, tensorboard=bool(config.tensorboard))
     try:
         data = prepare_data(config, workdir)
         if config.method == "baseline":

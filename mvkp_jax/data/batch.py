@@ -66,3 +66,6 @@ def validate_batch(batch: Mapping[str, np.ndarray], *, source: str = "batch") ->
     for key in ("image", "angles"):
         if not np.all(np.isfinite(batch[key])):
             raise ValueError(f"{source}: '{key}' contains NaN or infinite values")
+    for key, visible in (("keypoints", "keypoint_visible"), ("dense_keypoints", "dense_visible")):
+        if not np.all(np.isfinite(np.asarray(batch[key])[np.asarray(batch[visible], bool)])):
+            raise ValueError(f"{source}: visible '{key}' contain NaN or infinite values")

@@ -82,6 +82,17 @@ class Checkpointer:
             state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(dict(meta))), force=True)
         manager.wait_until_finished()
 
+    def _open(self, *, best: bool, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
+        """(manager, directory, step) of an existing checkpoint (default: the latest)."""
+        directory = self.best_directory if best else self.directory
+        if not directory.exists():
+            raise CheckpointError(f"no checkpoint directory {directory}")
+        manager = _manager(directory, keep=None, create=False)
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise CheckpointError(f"no complete checkpoint in {directory}")
+        return manager, directory, int(step)
+
     def restore(self, target: Any, *, step: int | None = None, best: bool = False
                 ) -> tuple[Any, dict[str, Any]]:
         """Restore into the structure of ``target`` (arrays or ShapeDtypeStructs).
@@ -91,13 +102,7 @@ class Checkpointer:
         Raises:
           CheckpointError: no checkpoint, or one that does not match ``target``.
         """
-        directory = self.best_directory if best else self.directory
-        if not directory.exists():
-            raise CheckpointError(f"no checkpoint directory {directory}")
-        manager = _manager(directory, keep=None, create=False)
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            raise CheckpointError(f"no complete checkpoint in {directory}")
+        manager, directory, step = self._open(best=best, step=step)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
         try:
             restored = manager.restore(step, args=ocp.args.Composite(
@@ -108,23 +113,15 @@ class Checkpointer:
                 f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
                 "it is corrupt or was written by a different model configuration") from err
         if not best and self.best_directory.exists():
-            best_manager = _manager(self.best_directory, keep=None, create=False)
-            best_step = best_manager.latest_step()
-            if best_step is not None:
-                best_meta = best_manager.restore(
-                    best_step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-                self.best_value = best_meta.get("best_value")
+            try:
+                self.best_value = self.read_meta(best=True).get("best_value")
+            except CheckpointError:
+                self.best_value = None
         return restored["state"], dict(restored["meta"])
 
     def read_meta(self, *, best: bool = False, step: int | None = None) -> dict[str, Any]:
         """The JSON meta of a checkpoint without restoring its arrays."""
-        directory = self.best_directory if best else self.directory
-        if not directory.exists():
-            raise CheckpointError(f"no checkpoint directory {directory}")
-        manager = _manager(directory, keep=None, create=False)
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            raise CheckpointError(f"no complete checkpoint in {directory}")
+        manager, directory, step = self._open(best=best, step=step)
         try:
             return dict(manager.restore(step, args=ocp.args.Composite(
                 meta=ocp.args.JsonRestore()))["meta"])
