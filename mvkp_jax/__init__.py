@@ -1,3 +1,9 @@
 """mvkp_jax: category-level 3D object pose by multi-view keypoint correspondence, in JAX."""
 
+import os
+
+# Headless rendering through EGL, set before anything imports PyOpenGL (it reads the variable
+# once, at import). A value the user set wins.
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
 __version__ = "0.1.0"
