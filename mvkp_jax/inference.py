@@ -62,6 +62,7 @@ class PoseEstimator:
         self._graphdef, self._state = graphdef, state
         images = jnp.asarray(templates["image"], jnp.float32)
         keypoints = jnp.asarray(templates["keypoints"], jnp.float32)
+        self._template_fn = jax.jit(self._template_descriptors)  # compiled once, reused
         self.template_desc = self._template_fn(state, images, keypoints)
         correspondence.check_finite("template descriptors", self.template_desc)
         self._predict = jax.jit(self._logits)
@@ -71,9 +72,8 @@ class PoseEstimator:
         """The trained model (a fresh merge of the cached state)."""
         return nnx.merge(self._graphdef, self._state)
 
-    def _template_fn(self, state, images, keypoints):
-        return jax.jit(lambda s, i, k: nnx.merge(self._graphdef, s).template_descriptors(i, k))(
-            state, images, keypoints)
+    def _template_descriptors(self, state, images, keypoints):
+        return nnx.merge(self._graphdef, state).template_descriptors(images, keypoints)
 
     def _logits(self, state, images, template_desc):
         model = nnx.merge(self._graphdef, state)
