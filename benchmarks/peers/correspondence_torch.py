@@ -13,29 +13,18 @@ microseconds).
 from __future__ import annotations
 
 import json
-import statistics
 import sys
-import time
 
 import numpy as np
 import torch
+
+from benchmarks.harness import median_us
 
 
 def maps(q: torch.Tensor, kd: torch.Tensor, temperature: float) -> torch.Tensor:
     b, d, h, w = q.shape
     scores = torch.matmul(kd.reshape(-1, d), q.reshape(b, d, h * w))   # (B, m*N, h*w)
     return torch.softmax(torch.relu(scores) / temperature, dim=-1).reshape(b, -1, h, w)
-
-
-def median_us(fn, warmup: int, repeat: int) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e6
 
 
 def main(in_path: str, out_path: str, args_path: str) -> None:
@@ -52,7 +41,7 @@ def main(in_path: str, out_path: str, args_path: str) -> None:
             kd = torch.from_numpy(data[f"kd_{i}"])
             out[f"out_{i}"] = maps(q, kd, args["temperature"]).numpy()
             out[f"us_{i}"] = np.float64(median_us(lambda: maps(q, kd, args["temperature"]),
-                                                  args["warmup"], args["repeat"]))
+                                                  warmup=args["warmup"], repeat=args["repeat"]))
     np.savez(out_path, **out)
 
 

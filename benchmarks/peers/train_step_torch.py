@@ -24,14 +24,14 @@ and, for "pose", ``logits_shape_<head>``; "bench" adds ``step_us``, ``forward_us
 from __future__ import annotations
 
 import json
-import statistics
 import sys
-import time
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from benchmarks.harness import median_us
 
 # torchvision GoogLeNet Inception arguments after in_ch: c1, c3r, c3, c5r, c5, pool_proj.
 INCEPTION_3A = (64, 96, 128, 16, 32, 32)
@@ -220,17 +220,6 @@ def param_count(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def median_us(fn, warmup: int, repeat: int) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e6
-
-
 def nchw(a: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a.transpose(0, 3, 1, 2)))
 
@@ -315,11 +304,11 @@ def main(in_path: str, out_path: str, args_path: str) -> None:
                 loss_fn()
 
         out["loss"] = np.float64(step().item())
-        timing = (args["warmup"], args["repeat"])
-        out["step_us"] = np.float64(median_us(step, *timing))
+        timing = {"warmup": args["warmup"], "repeat": args["repeat"]}
+        out["step_us"] = np.float64(median_us(step, **timing))
         if args.get("split", True):
-            out["grad_us"] = np.float64(median_us(grad, *timing))
-            out["forward_us"] = np.float64(median_us(forward, *timing))
+            out["grad_us"] = np.float64(median_us(grad, **timing))
+            out["forward_us"] = np.float64(median_us(forward, **timing))
     np.savez(out_path, **out)
 
 
