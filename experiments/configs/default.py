@@ -77,7 +77,12 @@ def get_config() -> ml_collections.ConfigDict:
     c.pose.schedule_kwargs = ml_collections.ConfigDict()
     c.pose.loss = "render_for_cnn"
     c.pose.loss_weights = (1.0, 0.5, 0.5)
-    c.pose.finetune_encoder = False
+    # CPU budgets leave the descriptors weak (quick: PCK@8px 0.28), so stage 2 may adapt
+    # them. Measured on quick (chair, 600 pose steps): val MedErr 77 / 75 / 85 deg at steps
+    # 200 / 400 / 600 fine-tuned vs 100 / 91 / 96 frozen; on test 92.4 vs 88.8, i.e. not
+    # conclusive at that budget. The authors froze it (100k steps of ImageNet-initialised
+    # descriptor training): see `paper`.
+    c.pose.finetune_encoder = True
     c.pose.eval_every = 500
     c.pose.decode = "soft"
 

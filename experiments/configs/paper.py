@@ -25,6 +25,7 @@ def get_config():
     c.pose.weight_decay = 1e-4
     c.pose.schedule = "constant"
     c.pose.loss = "authors"
+    c.pose.finetune_encoder = False
     c.pose.decode = "argmax"
     c.checkpoint.every = 2000
     return c
