@@ -22,7 +22,8 @@ from mvkp_jax import losses
 from mvkp_jax.data.sampling import indices_for_step
 from mvkp_jax.data.sources import ExperimentData, prepare_data
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
+from mvkp_jax.models.pose_model import (CorrespondencePoseModel, ViewpointBaseline,
+                                        encoder_config, pose_bins)
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import pose as stage2
 from mvkp_jax.train import sharding
@@ -82,7 +83,7 @@ def _rng(config, stage: str, step: int) -> np.random.Generator:
 
 def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: MetricWriter):
     """Stage 1. Returns (graphdef, state) of the trained ``DescriptorEncoder``."""
-    encoder = DescriptorEncoder(_encoder_cfg(config), rngs=nnx.Rngs(int(config.seed)))
+    encoder = DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(int(config.seed)))
     if config.model.encoder.pretrained:
         from mvkp_jax.models.googlenet_weights import load_torchvision_googlenet
         report = load_torchvision_googlenet(config.model.encoder.pretrained, encoder)
@@ -125,11 +126,6 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
                      meta={"config": config.to_dict()})
     checkpointer.close()
     return graphdef, state
-
-
-def _encoder_cfg(config):
-    from mvkp_jax.models.pose_model import encoder_config
-    return encoder_config(config)
 
 
 # ----------------------------------------------------------------------------- stage 2
