@@ -11,7 +11,6 @@ inference reads them from there and needs no renderer.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from pathlib import Path
 
 import ml_collections
@@ -51,6 +50,8 @@ class ExperimentData:
     template_pool: dict[str, np.ndarray]   # random template renders (stage 1)
     template_views: dict[str, np.ndarray]  # the m fixed views (stage 2)
     clean: Dataset | None = None           # "D" regime renders of other instances
+    _loaded: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict,
+                                                                  repr=False)
 
     def descriptor_images(self) -> Dataset:
         """Images paired with template renders in stage 1."""
@@ -81,23 +82,21 @@ class ExperimentData:
         t_idx = rng.integers(0, len(self.template_pool["image"]), n)
         return make_pair_batch(images, {k: v[t_idx] for k, v in self.template_pool.items()})
 
-    @functools.cache
     def split_arrays(self, split: str) -> dict[str, np.ndarray]:
-        """All of a split's images and angles (for evaluation)."""
-        dataset = {"train": self.train, "val": self.val, "test": self.test}.get(split)
-        if dataset is None:
-            raise ValueError(f"unknown split {split!r}; valid: train, val, test")
-        batch = dataset.batch(np.arange(len(dataset)))
-        if "has_pose" in batch:
-            keep = np.asarray(batch["has_pose"], bool)
-            batch = {k: v[keep] for k, v in batch.items()}
-        return batch
+        """All of a split's pose-labelled examples as one batch (loaded once, kept)."""
+        if split not in self._loaded:
+            dataset = {"train": self.train, "val": self.val, "test": self.test}.get(split)
+            if dataset is None:
+                raise ValueError(f"unknown split {split!r}; valid: train, val, test")
+            batch = dataset.batch(np.arange(len(dataset)))
+            if "has_pose" in batch:
+                keep = np.asarray(batch["has_pose"], bool)
+                batch = {k: v[keep] for k, v in batch.items()}
+            self._loaded[split] = batch
+        return self._loaded[split]
 
     def val_arrays(self) -> dict[str, np.ndarray]:
         return self.split_arrays("val")
-
-    def __hash__(self) -> int:  # functools.cache on a method needs a hashable self
-        return id(self)
 
 
 def _template(config: ml_collections.ConfigDict):
