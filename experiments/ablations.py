@@ -32,10 +32,12 @@ _ABLATION = flags.DEFINE_enum("ablation", "views", ABLATIONS, "Which ablation to
 _VIEWS = flags.DEFINE_list("views", ["1", "2", "3", "4", "5", "6", "7"], "m values (views).")
 
 
-def variants(ablation: str, base) -> list[tuple[str, dict, bool]]:
+def variants(ablation: str, views=(1, 2, 3, 4, 5, 6, 7)) -> list[tuple[str, dict, bool]]:
     """(name, config overrides, shares stage 1 with the first variant) for an ablation."""
+    if ablation not in ABLATIONS:
+        raise ValueError(f"unknown ablation {ablation!r}; valid: {ABLATIONS}")
     if ablation == "views":
-        return [(f"m={m}", {"model.num_views": int(m)}, True) for m in _VIEWS.value]
+        return [(f"m={m}", {"model.num_views": int(m)}, True) for m in views]
     if ablation == "query_branch":
         return [("with L(I2)", {"model.pose.use_query_branch": True}, True),
                 ("without L(I2)", {"model.pose.use_query_branch": False}, True)]
@@ -44,13 +46,16 @@ def variants(ablation: str, base) -> list[tuple[str, dict, bool]]:
     return [("method", {"method": "method"}, False), ("baseline", {"method": "baseline"}, False)]
 
 
-def _apply(config, overrides: dict):
+def apply_overrides(config, overrides: dict):
+    """A copy of ``config`` with dotted-path ``overrides`` set (unknown paths raise)."""
     config = config.copy_and_resolve_references()
     for dotted, value in overrides.items():
         node = config
         *path, leaf = dotted.split(".")
         for key in path:
             node = node[key]
+        if leaf not in node:
+            raise KeyError(f"config has no field {dotted!r}")
         node[leaf] = value
     return config
 
@@ -66,12 +71,12 @@ def main(argv):
     if not base.data.root and base.data.source == "synthetic":
         base.data.root = str(data_root)
     results, first = {}, None
-    for i, (name, overrides, shares_stage1) in enumerate(variants(_ABLATION.value, base)):
+    for i, (name, overrides, shares_stage1) in enumerate(variants(_ABLATION.value, _VIEWS.value)):
         workdir = root / name.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "")
         if shares_stage1 and first is not None and not (workdir / "checkpoints").exists():
             shutil.copytree(first / "checkpoints" / "descriptor",
                             workdir / "checkpoints" / "descriptor")
-        report = pipeline.train_and_evaluate(_apply(base, overrides), workdir)
+        report = pipeline.train_and_evaluate(apply_overrides(base, overrides), workdir)
         results[name] = report["per_class"][base.category]
         first = first or workdir
     table = format_metrics_table(results)
