@@ -34,7 +34,7 @@ from flax import nnx
 from benchmarks.harness import RESULTS_DIR, format_table, median_us, write_results
 from experiments.configs import default as default_config
 from mvkp_jax import runtime
-from mvkp_jax.data.synthetic import render_template_views
+from mvkp_jax.data.clean_renders import render_template_views
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 

@@ -2,11 +2,9 @@
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
-import jax
 import numpy as np
 import pytest
 from flax import nnx

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mvkp_jax import geometry, keypoints, preprocess, render
-from mvkp_jax.data import backgrounds, synthetic
+from mvkp_jax.data import backgrounds, clean_renders, synthetic
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.shapes import get_family, template_instance
 
@@ -209,21 +209,21 @@ def test_viewpoint_distribution():
 
 
 def test_template_renders():
-    views = synthetic.render_template_views("chair", 3, SIZE)
+    views = clean_renders.render_template_views("chair", 3, SIZE)
     validate_batch(views)
     np.testing.assert_allclose(views["angles"], geometry.template_view_angles(3))
     np.testing.assert_array_equal(views["instance"], 0)
     assert views["image"][:, 0, 0].max() == 0.0  # clean black background
-    again = synthetic.render_template_views("chair", 3, SIZE)
+    again = clean_renders.render_template_views("chair", 3, SIZE)
     np.testing.assert_array_equal(views["image"], again["image"])
-    pool = synthetic.random_template_renders("chair", 4, SIZE, np.random.default_rng(5))
+    pool = clean_renders.random_template_renders("chair", 4, SIZE, np.random.default_rng(5))
     np.testing.assert_allclose(pool["angles"],
                                render.sample_random_views(np.random.default_rng(5), 4),
                                atol=1e-4)
 
 
 def test_clean_instances():
-    batch = synthetic.render_clean_instances("sofa", 5, SIZE, np.random.default_rng(0),
+    batch = clean_renders.render_clean_instances("sofa", 5, SIZE, np.random.default_rng(0),
                                              views_per_instance=2)
     validate_batch(batch)
     np.testing.assert_array_equal(batch["instance"], [0, 0, 1, 1, 2])

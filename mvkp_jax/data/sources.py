@@ -18,7 +18,7 @@ import numpy as np
 from absl import logging
 
 from mvkp_jax import geometry
-from mvkp_jax.data import synthetic
+from mvkp_jax.data import clean_renders, synthetic
 from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset, SubsetDataset
 
 REGIMES = ("N", "D")
@@ -148,10 +148,10 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     template = _template(config)
     tag = f"{config.category}_{size}_{'shapenet' if template is not None else 'embedded'}"
     pool = _cached_npz(cache / f"template_pool_{tag}_{int(d.num_template_renders)}.npz",
-                       lambda: synthetic.random_template_renders(
+                       lambda: clean_renders.random_template_renders(
                            config.category, int(d.num_template_renders), size,
                            np.random.default_rng([seed, 1]), template=template))
-    views = _cached_npz(workdir / "templates.npz", lambda: synthetic.render_template_views(
+    views = _cached_npz(workdir / "templates.npz", lambda: clean_renders.render_template_views(
         config.category, int(config.model.num_views), size,
         elevation=float(config.model.template_elevation), template=template))
     expected = geometry.template_view_angles(int(config.model.num_views),
@@ -164,7 +164,7 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     if d.regime == "D":
         clean = ArrayDataset(_cached_npz(
             cache / f"clean_{tag}_{int(d.num_clean_renders)}.npz",
-            lambda: synthetic.render_clean_instances(config.category, int(d.num_clean_renders),
+            lambda: clean_renders.render_clean_instances(config.category, int(d.num_clean_renders),
                                                      size, np.random.default_rng([seed, 2]))))
     return ExperimentData(train=train, val=val, test=test, template_pool=pool,
                           template_views=views, clean=clean)

@@ -46,7 +46,7 @@ from tqdm import tqdm
 from mvkp_jax import geometry, keypoints, preprocess, render
 from mvkp_jax.data import backgrounds
 from mvkp_jax.data.batch import validate_batch
-from mvkp_jax.shapes import get_family, template_instance
+from mvkp_jax.shapes import get_family
 from mvkp_jax.shapes.instance import ShapeInstance
 
 FORMAT_VERSION = 1
@@ -403,70 +403,3 @@ def load_synthetic(root: str | Path, split: str = "train", *,
     keep = np.ones(n, bool) if split == "all" else ann["split"] == split
     subset = {k: (v if k == "category" else v[keep]) for k, v in ann.items()}
     return SyntheticDataset(root, meta, subset, cache_images)
-
-
-def _views_to_batch(views: list[render.RenderedView], instance: np.ndarray
-                    ) -> dict[str, np.ndarray]:
-    batch = {"image": np.stack([v.image for v in views]).astype(np.float32) / 255.0,
-             "angles": np.stack([v.angles for v in views]).astype(np.float32),
-             "keypoints": np.stack([v.keypoints for v in views]),
-             "keypoint_visible": np.stack([v.keypoint_visible for v in views]),
-             "dense_keypoints": np.stack([v.dense_keypoints for v in views]),
-             "dense_visible": np.stack([v.dense_visible for v in views]),
-             "instance": np.asarray(instance, np.int32)}
-    validate_batch(batch, source="synthetic renders")
-    return batch
-
-
-def _clean_renders(models: list[Any], category: str, angles: np.ndarray, image_size: int,
-                   ids: np.ndarray, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
-    """Black-background renders (the authors' template renders) of models[i] at angles[i].
-
-    A model is anything with ``mesh`` and ``keypoints`` (N, 3): a ``ShapeInstance`` or a
-    ``templates.Template``. With ``rng`` the lights are random, else the camera key light.
-    """
-    side = 2 * image_size
-    with render.Renderer(side, side, smooth=True) as renderer:
-        views = []
-        for model, a in zip(models, angles):
-            kwargs = {}
-            if rng is not None:
-                kwargs["lights"], kwargs["ambient"] = random_lights(rng, a)
-            views.append(render.render_view(renderer, model.mesh, model.keypoints, category,
-                                            a, image_size, render.DEFAULT_DISTANCE,
-                                            depth_tol=SceneConfig.visibility_tol, **kwargs))
-    return _views_to_batch(views, ids)
-
-
-def render_template_views(category: str, num_views: int, image_size: int, *,
-                          elevation: float = 10.0, template: Any = None
-                          ) -> dict[str, np.ndarray]:
-    """The template at ``geometry.template_view_angles(num_views, elevation)``: a batch of m
-    images, instance id 0. ``template`` (with ``mesh``, ``keypoints``) replaces the
-    procedural ``template_instance(category)``, e.g. a ShapeNet model."""
-    angles = geometry.template_view_angles(num_views, elevation)
-    model = template if template is not None else template_instance(category)
-    return _clean_renders([model] * num_views, category, angles, image_size,
-                          np.zeros(num_views), None)
-
-
-def random_template_renders(category: str, n: int, image_size: int, rng: np.random.Generator,
-                            *, template: Any = None) -> dict[str, np.ndarray]:
-    """The template at the authors' random views (azimuth U[0, 360), elevation N(10, 10),
-    tilt N(0, 5)): a batch of ``n`` images, instance id 0."""
-    angles = render.sample_random_views(rng, n)
-    model = template if template is not None else template_instance(category)
-    return _clean_renders([model] * n, category, angles, image_size, np.zeros(n), None)
-
-
-def render_clean_instances(category: str, n: int, image_size: int, rng: np.random.Generator,
-                           views_per_instance: int = 4) -> dict[str, np.ndarray]:
-    """Clean renders of many procedural instances at random views and lights (the "D"
-    regime, as Render-for-CNN's synthetic data): a batch of ``n`` images; instance ids
-    count the instances of this call."""
-    family = get_family(category)
-    ids = np.arange(n) // views_per_instance
-    built = [family.sample(rng) for _ in range(int(ids[-1]) + 1)] if n else []
-    angles = render.sample_random_views(rng, n)
-    return _clean_renders([built[i] for i in ids], category, angles, image_size, ids,
-                          rng)
