@@ -249,26 +249,42 @@ def check_workdir(workdir: Path, *, min_free_bytes: int = 200 * 2**20) -> None:
                       f"need at least {min_free_bytes / 2**20:.0f} MiB")
 
 
+def _prepare_data_once(config, workdir: Path) -> ExperimentData:
+    """Process 0 generates and caches the data; the others wait, then load the caches."""
+    if jax.process_count() == 1:
+        return prepare_data(config, workdir)
+    from jax.experimental import multihost_utils
+
+    data = prepare_data(config, workdir) if sharding.is_primary() else None
+    multihost_utils.sync_global_devices("mvkp_jax: data prepared")
+    return data if data is not None else prepare_data(config, workdir)
+
+
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *,
                        evaluate: bool = True) -> dict[str, Any]:
-    """Run the experiment of ``config`` in ``workdir``; returns the evaluation report."""
+    """Run the experiment of ``config`` in ``workdir``; returns the evaluation report.
+
+    In a multi-process run every process trains; only process 0 writes the config, logs and
+    the report (checkpoints are written jointly by Orbax).
+    """
     workdir = Path(workdir).resolve()
     check_workdir(workdir)
-    save_config(config, workdir)
+    if config.method not in ("method", "baseline"):
+        raise ValueError(f"config.method must be 'method' or 'baseline'; got "
+                         f"{config.method!r}")
+    if sharding.is_primary():
+        save_config(config, workdir)
     writer = sharding.make_writer(workdir, tensorboard=bool(config.tensorboard))
     try:
-        data = prepare_data(config, workdir)
+        data = _prepare_data_once(config, workdir)
         if config.method == "baseline":
             train_baseline_stage(config, workdir, data, writer)
-        elif config.method == "method":
+        else:
             graphdef, state = train_descriptor_stage(config, workdir, data, writer)
             train_pose_stage(config, workdir, data, writer, graphdef, state)
-        else:
-            raise ValueError(f"config.method must be 'method' or 'baseline'; got "
-                             f"{config.method!r}")
     finally:
         writer.close()
-    if not evaluate:
+    if not evaluate or not sharding.is_primary():
         return {}
     from mvkp_jax import evaluation
     return evaluation.evaluate_workdir(workdir, data=data)
