@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments import ablations
+from experiments import ablation_plan as ablations
 from experiments.configs import quick
 
 
