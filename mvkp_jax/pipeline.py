@@ -19,7 +19,7 @@ from absl import logging
 from flax import nnx
 
 from mvkp_jax import losses
-from mvkp_jax.data.sampling import indices_for_step
+from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData, prepare_data
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import (CorrespondencePoseModel, ViewpointBaseline,
@@ -74,6 +74,27 @@ class _Distributed:
         return np.array_split(indices, jax.process_count())[jax.process_index()]
 
 
+def _run_stage(stage: str, config, section, workdir: Path, writer: MetricWriter, *, state,
+               train_step, batch_fn, eval_fn, best_metric: str | None, dist: "_Distributed"):
+    """Checkpointed ``run_loop`` of one stage; returns its final train state."""
+    checkpointer = Checkpointer(workdir, stage, keep=int(config.checkpoint.keep))
+    try:
+        return run_loop(stage=stage, state=dist.state(state), train_step=train_step,
+                        batch_fn=batch_fn,
+                        loop=_loop(config, section, stage, best_metric=best_metric),
+                        checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
+                        meta={"config": config.to_dict()})
+    finally:
+        checkpointer.close()
+
+
+def _pose_batch(images: Dataset, dist: "_Distributed", config, step: int) -> dict:
+    """Images and angles of the pose-labelled batch of ``step`` (this process's rows)."""
+    bs, seed = int(config.pose.batch_size), int(config.seed)
+    batch = images.batch(dist.local_rows(indices_for_step(len(images), step, bs, seed=seed)))
+    return {"image": batch["image"], "angles": batch["angles"]}
+
+
 def _rng(config, stage: str, step: int) -> np.random.Generator:
     return np.random.default_rng([int(config.seed), zlib.crc32(stage.encode()), int(step)])
 
@@ -119,12 +140,9 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
         errors = np.asarray(nn_errors(st.params, st.rest, eval_pairs))
         return stage1.pck(errors, eval_pairs["valid"], tuple(config.descriptor.pck_thresholds))
 
-    checkpointer = Checkpointer(workdir, "descriptor", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="descriptor", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
-                     loop=_loop(config, config.descriptor, "descriptor", best_metric=None),
-                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
-                     meta={"config": config.to_dict()})
-    checkpointer.close()
+    state = _run_stage("descriptor", config, config.descriptor, workdir, writer, state=state,
+                       train_step=train_step, batch_fn=batch_fn, eval_fn=eval_fn,
+                       best_metric=None, dist=dist)
     return graphdef, state
 
 
@@ -163,13 +181,10 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
     template_fn = jax.jit(lambda p, r, i, k: nnx.merge(graphdef, p, r).template_descriptors(i, k))
     frozen_desc = None if finetune else template_fn(state.params, state.rest, t_images,
                                                     t_keypoints)
-    bs = int(config.pose.batch_size)
     pose_images = data.pose_images()
 
     def batch_fn(step):
-        batch = pose_images.batch(dist.local_rows(
-            indices_for_step(len(pose_images), step, bs, seed=int(config.seed))))
-        out = {"image": batch["image"], "angles": batch["angles"]}
+        out = _pose_batch(pose_images, dist, config, step)
         if finetune:
             out.update(template_images=t_images, template_keypoints=t_keypoints)
         else:
@@ -184,12 +199,9 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
         desc = template_fn(st.params, st.rest, t_images, t_keypoints)
         return _val_metrics(lambda x: logits(st.params, st.rest, x, desc), data, config)
 
-    checkpointer = Checkpointer(workdir, "pose", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="pose", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
-                     loop=_loop(config, config.pose, "pose", best_metric="med_err"),
-                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
-                     meta={"config": config.to_dict()})
-    checkpointer.close()
+    state = _run_stage("pose", config, config.pose, workdir, writer, state=state,
+                       train_step=train_step, batch_fn=batch_fn, eval_fn=eval_fn,
+                       best_metric="med_err", dist=dist)
     return graphdef, state
 
 
@@ -205,13 +217,10 @@ def train_baseline_stage(config, workdir: Path, data: ExperimentData, writer: Me
     loss_fn = stage2.make_baseline_loss_fn(pose_loss, bins, augment=_augment(config))
     dist = _Distributed()
     train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
-    bs = int(config.pose.batch_size)
     pose_images = data.pose_images()
 
     def batch_fn(step):
-        batch = pose_images.batch(dist.local_rows(
-            indices_for_step(len(pose_images), step, bs, seed=int(config.seed))))
-        return {"image": batch["image"], "angles": batch["angles"]}
+        return _pose_batch(pose_images, dist, config, step)
 
     @jax.jit
     def logits(params, rest, images):
@@ -220,12 +229,9 @@ def train_baseline_stage(config, workdir: Path, data: ExperimentData, writer: Me
     def eval_fn(st):
         return _val_metrics(lambda x: logits(st.params, st.rest, x), data, config)
 
-    checkpointer = Checkpointer(workdir, "baseline", keep=int(config.checkpoint.keep))
-    state = run_loop(stage="baseline", state=dist.state(state), train_step=train_step, batch_fn=batch_fn,
-                     loop=_loop(config, config.pose, "baseline", best_metric="med_err"),
-                     checkpointer=checkpointer, writer=writer, eval_fn=eval_fn,
-                     meta={"config": config.to_dict()})
-    checkpointer.close()
+    state = _run_stage("baseline", config, config.pose, workdir, writer, state=state,
+                       train_step=train_step, batch_fn=batch_fn, eval_fn=eval_fn,
+                       best_metric="med_err", dist=dist)
     return graphdef, state
 
 
