@@ -114,6 +114,20 @@ def test_corrupt_or_missing_checkpoint_errors(trained, tmp_path):
         PoseEstimator.from_checkpoint(tmp_path / "nothing_here")
 
 
+def test_template_pool_cache_follows_the_seed(trained, tmp_path):
+    config, workdir, _ = trained
+    copy = tmp_path / "copy"
+    shutil.copytree(workdir, copy)
+    first = prepare_data(config, copy).template_pool
+    reseeded = config.copy_and_resolve_references()
+    reseeded.seed = config.seed + 1
+    second = prepare_data(reseeded, copy).template_pool
+    # Another seed draws other random template views instead of reusing the cached ones.
+    assert not np.allclose(first["angles"], second["angles"])
+    np.testing.assert_array_equal(prepare_data(config, copy).template_pool["angles"],
+                                  first["angles"])
+
+
 def test_baseline_trains_and_evaluates(tmp_path):
     config = smoke.get_config()
     config.method = "baseline"

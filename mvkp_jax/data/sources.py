@@ -11,6 +11,7 @@ inference reads them from there and needs no renderer.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from pathlib import Path
 
 import ml_collections
@@ -146,7 +147,11 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     size, seed = int(d.image_size), int(config.seed)
     cache = workdir / "data" / "renders"
     template = _template(config)
-    tag = f"{config.category}_{size}_{'shapenet' if template is not None else 'embedded'}"
+    # Everything the renders depend on is in the cache name, so a changed seed or template
+    # in a reused workdir renders afresh instead of reading stale files.
+    model = ("embedded" if template is None else
+             "shapenet-" + hashlib.sha1(str(d.template_root).encode()).hexdigest()[:8])
+    tag = f"{config.category}_{size}_{model}_seed{seed}"
     pool = _cached_npz(cache / f"template_pool_{tag}_{int(d.num_template_renders)}.npz",
                        lambda: clean_renders.random_template_renders(
                            config.category, int(d.num_template_renders), size,
