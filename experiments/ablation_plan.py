@@ -1,4 +1,12 @@
-"""What each ablation runs: variants as config overrides (no flags: importable anywhere)."""
+"""What each ablation runs (variants as config overrides) and how its results are tabulated;
+no flags, so importable anywhere."""
+
+import json
+from pathlib import Path
+
+from mvkp_jax import evaluation, plots
+from mvkp_jax.bootstrap import format_differences_table, paired_difference
+from mvkp_jax.metrics import format_metrics_table
 
 ABLATIONS = ("views", "query_branch", "regime", "baseline")
 
@@ -29,3 +37,31 @@ def apply_overrides(config, overrides: dict):
             raise KeyError(f"config has no field {dotted!r}")
         node[leaf] = value
     return config
+
+
+def write_summary(root: Path, ablation: str, config, results: dict, workdirs: dict) -> str:
+    """Write ``table.md``, ``results.json`` and plots for finished variants; returns the table.
+
+    ``results`` maps variant names (first = reference) to ``viewpoint_metrics`` outputs and
+    ``workdirs`` to their evaluated workdirs, whose per-image test errors are compared with
+    the reference's by paired bootstrap.
+    """
+    names = list(results)
+    errors = {n: evaluation.load_predictions(workdirs[n])["error_deg"] for n in names}
+    differences = {n: paired_difference(errors[n], errors[names[0]]) for n in names[1:]}
+    table = format_metrics_table(results)
+    if differences:
+        table += "\n\n" + format_differences_table(names[0], differences)
+    (root / "table.md").write_text(f"# Ablation: {ablation} ({config.category}, "
+                                   f"config {config.name})\n\n{table}\n")
+    (root / "results.json").write_text(json.dumps(
+        {"metrics": results, f"minus {names[0]}": differences}, indent=2))
+    if ablation == "views":
+        xs = [int(n.split("=")[1]) for n in names]
+        plots.plot_metric_vs(xs, {"MedErr (deg)": [results[n]["med_err"] for n in names],
+                                  "Acc_pi/6": [results[n]["acc_pi_6"] for n in names]},
+                             root / "views.png", xlabel="m (template views)",
+                             title=f"{config.category}: accuracy vs number of views")
+    plots.plot_acc_curves({n: results[n]["acc_curve"] for n in names},
+                          root / "acc_theta.png", title=f"{ablation} ablation")
+    return table

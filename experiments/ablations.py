@@ -11,18 +11,18 @@ a plot in ``<workdir>/<ablation>/``:
 
 All runs of an ablation share one generated data set; runs whose stage 1 is identical reuse
 the first run's trained descriptor network (its checkpoint is copied, so stage 1 is skipped).
+Every variant is compared with the first on the same test images: the table gives the
+differences with 95% paired-bootstrap intervals, so that noise is not read as an effect.
 """
 
-import json
 import shutil
 from pathlib import Path
 
 from absl import app, flags
 from ml_collections import config_flags
 
-from mvkp_jax import pipeline, plots, runtime
-from experiments.ablation_plan import ABLATIONS, apply_overrides, variants
-from mvkp_jax.metrics import format_metrics_table
+from mvkp_jax import pipeline, runtime
+from experiments.ablation_plan import ABLATIONS, apply_overrides, variants, write_summary
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/quick.py",
                                           "Base experiment config.", lock_config=False)
@@ -41,7 +41,7 @@ def main(argv):
     data_root = root / "data" / base.category
     if not base.data.root and base.data.source == "synthetic":
         base.data.root = str(data_root)
-    results, first = {}, None
+    results, workdirs, first = {}, {}, None
     for i, (name, overrides, shares_stage1) in enumerate(variants(_ABLATION.value, _VIEWS.value)):
         workdir = root / name.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "")
         if shares_stage1 and first is not None and not (workdir / "checkpoints").exists():
@@ -49,20 +49,9 @@ def main(argv):
                             workdir / "checkpoints" / "descriptor")
         report = pipeline.train_and_evaluate(apply_overrides(base, overrides), workdir)
         results[name] = report["per_class"][base.category]
+        workdirs[name] = workdir
         first = first or workdir
-    table = format_metrics_table(results)
-    (root / "table.md").write_text(f"# Ablation: {_ABLATION.value} ({base.category}, "
-                                   f"config {base.name})\n\n{table}\n")
-    (root / "results.json").write_text(json.dumps(results, indent=2))
-    names = list(results)
-    if _ABLATION.value == "views":
-        xs = [int(n.split("=")[1]) for n in names]
-        plots.plot_metric_vs(xs, {"MedErr (deg)": [results[n]["med_err"] for n in names],
-                                  "Acc_pi/6": [results[n]["acc_pi_6"] for n in names]},
-                             root / "views.png", xlabel="m (template views)",
-                             title=f"{base.category}: accuracy vs number of views")
-    plots.plot_acc_curves({n: results[n]["acc_curve"] for n in names},
-                          root / "acc_theta.png", title=f"{_ABLATION.value} ablation")
+    table = write_summary(root, _ABLATION.value, base, results, workdirs)
     print(table)
     print(f"written: {root / 'table.md'}")
 

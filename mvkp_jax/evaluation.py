@@ -2,9 +2,11 @@
 
 Writes ``<workdir>/report/``: ``report.json`` (MedErr, Acc at pi/6, pi/8, pi/12, the
 Acc-theta curve, per class, plus the legacy sqrt(2) scores for comparison with old papers),
-``report.md`` and PNGs: the Acc-theta curve, a grid of test images with predicted and true
-viewpoints, and (for the method) correspondence maps drawn over test images as in the paper's
-Figure 2a.
+``report.md``, ``test_predictions.npz`` (per image: predicted and true angles, geodesic error,
+confidence; paired comparisons between runs read it) and PNGs: the Acc-theta curve, a grid of
+test images with predicted and true viewpoints, and (for the method) correspondence maps drawn
+over test images as in the paper's Figure 2a. MedErr and Acc_pi/6 come with 95% bootstrap
+intervals.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from flax import nnx
 
 from mvkp_jax import plots
+from mvkp_jax.bootstrap import metric_intervals
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.metrics import format_metrics_table, pose_errors_deg, viewpoint_metrics
 from mvkp_jax.models.pose_model import ViewpointBaseline, pose_bins
@@ -26,6 +29,7 @@ from mvkp_jax.train import pose as stage2
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import abstract_train_state, load_config
 
+PREDICTIONS_FILE = "{split}_predictions.npz"
 NUM_GRID = 18
 NUM_OVERLAYS = 2
 OVERLAY_KEYPOINTS = 3
@@ -75,6 +79,25 @@ def correspondence_overlays(estimator, images: np.ndarray, out_dir: Path,
     return paths
 
 
+def _interval_line(metrics: dict) -> str:
+    if "ci95" not in metrics:
+        return ""
+    (m_lo, m_hi), (a_lo, a_hi) = metrics["ci95"]["med_err"], metrics["ci95"]["acc_pi_6"]
+    return (f"\n\n95% bootstrap intervals over the {metrics['n']} images: MedErr "
+            f"[{m_lo:.2f}, {m_hi:.2f}], Acc_pi/6 [{a_lo:.3f}, {a_hi:.3f}].")
+
+
+def load_predictions(workdir: str | Path, split: str = "test") -> dict[str, np.ndarray]:
+    """Per-image arrays written by ``evaluate_workdir``: predicted / true (B, 3) degrees,
+    error_deg (B,), confidence (B,)."""
+    path = Path(workdir) / "report" / PREDICTIONS_FILE.format(split=split)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: run python -m experiments.evaluate "
+                                f"--workdir={workdir} first")
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files}
+
+
 def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> dict[str, Any]:
     """Score a trained workdir on ``split``; writes and returns the report."""
     from mvkp_jax.data.sources import prepare_data
@@ -94,6 +117,10 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> 
         pred, conf, estimator = _method_predictions(workdir, images)
     errors = pose_errors_deg(pred, true)
     metrics = viewpoint_metrics(errors)
+    if errors.size > 1:
+        metrics["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
+    np.savez(out_dir / PREDICTIONS_FILE.format(split=split), predicted=pred, true=true,
+             error_deg=errors, confidence=conf)
     legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
     name = f"{config.category} ({config.method}, {config.name})"
     plot_paths = [
@@ -105,6 +132,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> 
         plot_paths += correspondence_overlays(estimator, images, out_dir, config.category)
     markdown = (f"## {name}, split `{split}`\n\n"
                 + format_metrics_table({config.category: metrics})
+                + _interval_line(metrics)
                 + "\n\nLegacy scores (2-norm / sqrt 2, WRONG, only to compare with older "
                   "papers):\n\n" + format_metrics_table({config.category: legacy}) + "\n")
     report = {

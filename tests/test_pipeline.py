@@ -13,7 +13,9 @@ from experiments import predict as predict_cli
 from experiments.configs import smoke
 from mvkp_jax import losses, pipeline
 from mvkp_jax.data.sources import prepare_data
+from mvkp_jax.evaluation import load_predictions
 from mvkp_jax.inference import PoseEstimator
+from mvkp_jax.metrics import pose_errors_deg
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, encoder_config, pose_bins
 from mvkp_jax.train import descriptor as stage1
@@ -45,6 +47,13 @@ def test_report_files_and_metrics(trained):
     for rel in report["plots"]:
         assert (workdir / rel).stat().st_size > 1000, rel
     assert "| chair |" in (workdir / "report" / "report.md").read_text()
+    per_image = load_predictions(workdir)
+    assert per_image["error_deg"].shape == (metrics["n"],)
+    assert np.median(per_image["error_deg"]) == pytest.approx(metrics["med_err"])
+    np.testing.assert_allclose(per_image["error_deg"],
+                               pose_errors_deg(per_image["predicted"], per_image["true"]))
+    low, high = metrics["ci95"]["med_err"]
+    assert low <= metrics["med_err"] <= high
     for stage in ("descriptor", "pose"):
         steps = [r["step"] for r in read_metrics(workdir, stage) if "loss" in r]
         assert steps[-1] == config[stage].steps

@@ -1,0 +1,95 @@
+"""Bootstrap intervals for viewpoint metrics, so that scores on a few hundred test images are
+read together with their sampling noise.
+
+``metric_intervals(errors)`` gives percentile-bootstrap intervals of MedErr and Acc_pi/6 on
+one test set. ``paired_difference(errors_a, errors_b)`` gives the difference between two
+models scored on the SAME images, resampling images jointly (paired): far tighter than
+comparing two separate intervals, and what an ablation table should show.
+
+Example:
+  >>> d = paired_difference(errors_m3, errors_m1)["med_err"]  # m=3 minus m=1, degrees
+  >>> d["difference"], d["low"], d["high"]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy import stats
+
+from mvkp_jax.metrics import ACC_THRESHOLDS_DEG
+
+
+def _median_error(errors: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.median(errors, axis=axis)
+
+
+def _acc_pi_6(errors: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(errors < ACC_THRESHOLDS_DEG["acc_pi_6"], axis=axis)
+
+
+# The statistics bootstrapped, by the key ``metrics.viewpoint_metrics`` gives them.
+STATISTICS = {"med_err": _median_error, "acc_pi_6": _acc_pi_6}
+
+
+def _errors(name: str, value: ArrayLike) -> np.ndarray:
+    err = np.asarray(value, dtype=np.float64)
+    if err.ndim != 1 or err.size < 2:
+        raise ValueError(f"{name} must be a 1-D array of at least 2 errors; got shape {err.shape}")
+    if not np.all(np.isfinite(err)):
+        raise ValueError(f"{name} has {int(np.sum(~np.isfinite(err)))} non-finite values")
+    return err
+
+
+def _bootstrap(data: tuple[np.ndarray, ...], statistic, *, paired: bool, level: float,
+               num_resamples: int, seed: int) -> tuple[float, float]:
+    result = stats.bootstrap(data, statistic, vectorized=True, paired=paired, axis=-1,
+                             n_resamples=num_resamples, confidence_level=level,
+                             method="percentile", rng=np.random.default_rng(seed))
+    interval = result.confidence_interval
+    return float(interval.low), float(interval.high)
+
+
+def metric_intervals(errors_deg: ArrayLike, *, level: float = 0.95, num_resamples: int = 2000,
+                     seed: int = 0) -> dict[str, tuple[float, float]]:
+    """``{"med_err": (low, high), "acc_pi_6": (low, high)}`` for (B,) errors in degrees."""
+    err = _errors("errors_deg", errors_deg)
+    return {key: _bootstrap((err,), statistic, paired=False, level=level,
+                            num_resamples=num_resamples, seed=seed)
+            for key, statistic in STATISTICS.items()}
+
+
+def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float = 0.95,
+                      num_resamples: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Metric of A minus metric of B, with its paired-bootstrap interval.
+
+    Args:
+      errors_a, errors_b: (B,) errors in degrees of two models on the same B images, in the
+        same order.
+    Returns:
+      ``{"med_err": {"difference", "low", "high"}, "acc_pi_6": {...}}``; an interval that
+      excludes 0 means the difference is unlikely to be test-set noise.
+    """
+    a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
+    if a.shape != b.shape:
+        raise ValueError(f"paired errors need the same images: shapes {a.shape} and {b.shape}")
+    out = {}
+    for key, statistic in STATISTICS.items():
+        def difference(x, y, axis=-1, statistic=statistic):
+            return statistic(x, axis=axis) - statistic(y, axis=axis)
+        low, high = _bootstrap((a, b), difference, paired=True, level=level,
+                               num_resamples=num_resamples, seed=seed)
+        out[key] = {"difference": float(difference(a, b)), "low": low, "high": high}
+    return out
+
+
+def format_differences_table(reference: str,
+                             differences_by_name: dict[str, dict[str, dict[str, float]]]) -> str:
+    """Markdown table of ``paired_difference`` outputs (each name minus ``reference``)."""
+    lines = [f"| name minus {reference} | MedErr (deg) [95% interval] | "
+             "Acc_pi/6 [95% interval] |", "|---|---:|---:|"]
+    for name, d in differences_by_name.items():
+        m, a = d["med_err"], d["acc_pi_6"]
+        lines.append(f"| {name} | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] "
+                     f"| {a['difference']:+.3f} [{a['low']:+.3f}, {a['high']:+.3f}] |")
+    return "\n".join(lines)
