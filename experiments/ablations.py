@@ -21,8 +21,8 @@ from pathlib import Path
 from absl import app, flags
 from ml_collections import config_flags
 
-from mvkp_jax import pipeline, runtime
 from experiments.ablation_plan import ABLATIONS, apply_overrides, variants, write_summary
+from mvkp_jax import pipeline, runtime
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/quick.py",
                                           "Base experiment config.", lock_config=False)

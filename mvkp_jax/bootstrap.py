@@ -86,8 +86,8 @@ def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
 def format_differences_table(reference: str,
                              differences_by_name: dict[str, dict[str, dict[str, float]]]) -> str:
     """Markdown table of ``paired_difference`` outputs (each name minus ``reference``)."""
-    lines = [f"| name minus {reference} | MedErr (deg) [95% interval] | "
-             "Acc_pi/6 [95% interval] |", "|---|---:|---:|"]
+    header = f"| name minus {reference} | MedErr (deg) [95% interval] | Acc_pi/6 [95% interval] |"
+    lines = [header, "|---|---:|---:|"]
     for name, d in differences_by_name.items():
         m, a = d["med_err"], d["acc_pi_6"]
         lines.append(f"| {name} | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] "
