@@ -1,9 +1,9 @@
 """The best model this 2-core machine trains in about two hours.
 
-Measured (RESULTS.md): data generation 4 min, stage 1 at 0.41 s/step and stage 2 (encoder
-fine-tuned) at about 0.85 s/step while sharing the cores with another training run, so
-2,500 + 5,000 steps take about 1 h 35 min. The earlier 4,000 + 8,000 steps would have needed
-about 2 h 20 min at those rates.
+Measured (RESULTS.md): 1 h 50 min while sharing the cores with two or three other training
+runs (data 1.3 min, stage 1 0.41 s/step, stage 2 with the encoder fine-tuned 1.07 s/step);
+held-out test MedErr 11.55, Acc_pi/6 0.775. The earlier 4,000 + 8,000 steps would have needed
+about 2 h 50 min at those rates, and validation MedErr was flattening by step 5,000.
 """
 
 from experiments.configs import default
