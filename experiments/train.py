@@ -3,6 +3,8 @@
   python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/quick
   python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/q5 \
       --config.model.num_views=5
+  python -m experiments.train --config=experiments/configs/cpu_full.py --workdir=runs/s1 \
+      --stages=descriptor   # stage 1 alone, with its descriptor report
 
 Re-running the same command resumes from the last checkpoint of the unfinished stage.
 """
@@ -20,6 +22,9 @@ _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/default
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for data, checkpoints and reports.",
                                required=True)
 _EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split after training.")
+_STAGES = flags.DEFINE_enum("stages", "all", pipeline.STAGE_CHOICES,
+                            "'descriptor': stage 1 only, with its descriptor report; "
+                            "'all': every stage of config.method.")
 sharding.define_distributed_flags()
 
 
@@ -29,7 +34,8 @@ def main(argv):
     sharding.initialize_from_flags()
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
-    pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value)
+    pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value,
+                                stages=_STAGES.value)
 
 
 def _parse_flags(argv):

@@ -266,13 +266,23 @@ def _prepare_data_once(config, workdir: Path) -> ExperimentData:
     return data if data is not None else prepare_data(config, workdir)
 
 
+STAGE_CHOICES = ("all", "descriptor")
+
+
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *,
-                       evaluate: bool = True) -> dict[str, Any]:
+                       evaluate: bool = True, stages: str = "all") -> dict[str, Any]:
     """Run the experiment of ``config`` in ``workdir``; returns the evaluation report.
 
-    In a multi-process run every process trains; only process 0 writes the config, logs and
-    the report (checkpoints are written jointly by Orbax).
+    ``stages="descriptor"`` trains (or resumes) stage 1 only and returns its descriptor
+    report (``descriptor_report``); a later ``stages="all"`` run in the same workdir reuses
+    that stage-1 checkpoint. In a multi-process run every process trains; only process 0
+    writes the config, logs and the report (checkpoints are written jointly by Orbax).
     """
+    if stages not in STAGE_CHOICES:
+        raise ValueError(f"stages must be one of {STAGE_CHOICES}; got {stages!r}")
+    if stages == "descriptor" and config.method != "method":
+        raise ValueError("stages='descriptor' needs config.method='method' (the baseline has "
+                         "no descriptor stage)")
     workdir = Path(workdir).resolve()
     check_workdir(workdir)
     if config.method not in ("method", "baseline"):
@@ -287,10 +297,15 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *
             train_baseline_stage(config, workdir, data, writer)
         else:
             graphdef, state = train_descriptor_stage(config, workdir, data, writer)
-            train_pose_stage(config, workdir, data, writer, graphdef, state)
+            if stages == "all":
+                train_pose_stage(config, workdir, data, writer, graphdef, state)
     finally:
         writer.close()
     if not evaluate or not sharding.is_primary():
         return {}
+    if stages == "descriptor":
+        from mvkp_jax import descriptor_report
+        return descriptor_report.evaluate_descriptor_workdir(config, workdir, data, graphdef,
+                                                             state)
     from mvkp_jax import evaluation
     return evaluation.evaluate_workdir(workdir, data=data)
