@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any, Callable, Mapping
 
@@ -12,6 +11,7 @@ import numpy as np
 from absl import logging
 from tqdm.auto import tqdm
 
+from mvkp_jax.train.averaging import WindowMean
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.state import TrainState
 from mvkp_jax.train.writer import MetricWriter
@@ -60,6 +60,9 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
             raise RuntimeError(f"{checkpointer.directory}: meta step {saved_meta.get('step')} "
                                f"does not match the state's step {int(state.step)}")
     step = int(state.step)
+    # A stage that was finished when this run started was evaluated by the run that finished
+    # it: evaluating again would only append a duplicate row (resume is idempotent).
+    finished_before = start is not None and step >= loop.num_steps
 
     def save(step_: int, st: TrainState) -> None:
         checkpointer.save(step_, st, {**meta, "stage": stage, "step": step_,
@@ -81,26 +84,40 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
 
     bar = tqdm(total=loop.num_steps, initial=step, desc=stage, disable=not loop.progress,
                dynamic_ncols=True, mininterval=1.0)
-    t_last, n_last = time.perf_counter(), step
+    # Metrics stay on device between logging steps (no per-step sync): the window's means
+    # and its first non-finite loss come back in one transfer when logging, evaluating or
+    # checkpointing, so nothing is evaluated or saved after a NaN step.
+    window = WindowMean(watch="loss")
+    t_last, n_last = time.perf_counter(), step  # n_last: the step the window starts after
+
+    def stop_if_non_finite(bad: tuple[int, float] | None) -> None:
+        if bad is not None:
+            raise NonFiniteLossError(
+                f"{stage}: loss is {bad[1]} at step {n_last + bad[0]} (that update was not "
+                f"saved; the last checkpoint is step {checkpointer.latest_step()}). "
+                "Lower the learning rate or check the data for NaN/inf values.")
+
     try:
         while step < loop.num_steps:
             batch = batch_fn(step)
             state, metrics = train_step(state, batch)
+            window.update(metrics)
             step += 1
-            loss = float(metrics["loss"])
-            if not math.isfinite(loss):
-                raise NonFiniteLossError(
-                    f"{stage}: loss is {loss} at step {step} (the step's update was not "
-                    f"saved; the last checkpoint is step {checkpointer.latest_step()}). "
-                    "Lower the learning rate or check the data for NaN/inf values.")
             bar.update(1)
             if step % loop.log_every == 0 or step == loop.num_steps:
+                result = window.compute()
+                stop_if_non_finite(result.non_finite)
                 now = time.perf_counter()
-                scalars = scalars_only(metrics)
-                scalars["steps_per_s"] = (step - n_last) / max(now - t_last, 1e-9)
+                scalars = {**result.means,
+                           "steps_per_s": (step - n_last) / max(now - t_last, 1e-9)}
                 t_last, n_last = now, step
+                window.reset()
                 writer.write_scalars(step, scalars, stage=stage)
-                bar.set_postfix(loss=f"{loss:.4f}")
+                bar.set_postfix(loss=f"{scalars['loss']:.4f}")
+            syncs = ((loop.eval_every and step % loop.eval_every == 0)
+                     or step % loop.checkpoint_every == 0) and step < loop.num_steps
+            if syncs:
+                stop_if_non_finite(window.first_non_finite())
             if loop.eval_every and step % loop.eval_every == 0 and step < loop.num_steps:
                 evaluate(step, state)
             if step % loop.checkpoint_every == 0 and step < loop.num_steps:
@@ -108,9 +125,15 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
     except KeyboardInterrupt:
         try:
             jax.block_until_ready(state)
-            save(step, state)
-            logging.warning("%s: interrupted; saved step %d to %s", stage, step,
-                            checkpointer.directory)
+            bad = window.first_non_finite()
+            if bad is not None:
+                logging.warning("%s: interrupted after a non-finite loss at step %d; not "
+                                "saved (resume from step %s)", stage, n_last + bad[0],
+                                checkpointer.latest_step())
+            else:
+                save(step, state)
+                logging.warning("%s: interrupted; saved step %d to %s", stage, step,
+                                checkpointer.directory)
         except RuntimeError:  # interrupted inside the step: its donated input is gone
             logging.warning("%s: interrupted mid-step; resume from step %s", stage,
                             checkpointer.latest_step())
@@ -120,5 +143,6 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
         writer.flush()
     if checkpointer.latest_step() != step:
         save(step, state)
-    evaluate(step, state)
+    if not finished_before:
+        evaluate(step, state)
     return state
