@@ -109,7 +109,7 @@ def test_normalised_connected_and_keypoints_on_surface(instances, category):
         np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-9)
         assert inst.keypoints.shape == (schema.num_keypoints, 3)
         dist = point_triangle_distance(inst.keypoints, inst.mesh.triangles)
-        assert dist.max() < 0.01, (category, dist.round(4), inst.params)
+        assert dist.max() < 0.01, (category, dist.round(4), inst.params)  # absent ones too
         assert np.all(inst.keypoints >= lo - 1e-9) and np.all(inst.keypoints <= hi + 1e-9)
     for inst in instances[category][:2]:
         assert surface_components(inst.mesh) == 1, inst.params
@@ -134,7 +134,12 @@ def test_chair_keypoint_order(instances):
                                                                  [-1, 1]])
         assert np.allclose(feet[:, 1], k[:, 1].min())
         np.testing.assert_array_equal(np.sign(seat[:, [0, 2]]), np.sign(feet[:, [0, 2]]))
-        assert seat[:, 1].min() > feet[:, 1].max() and back[:, 1].min() > seat[:, 1].max()
+        assert seat[:, 1].min() > feet[:, 1].max()
+        if inst.absent:  # no back: the back corners sit on the seat's back corners
+            assert inst.absent == (8, 9)
+            np.testing.assert_array_equal(back, seat[[3, 2]])
+        else:
+            assert back[:, 1].min() > seat[:, 1].max()
         assert back[:, 0].max() < seat[:, 0].mean()  # the back is at the back
 
 
@@ -219,3 +224,101 @@ def test_contact_sheet(tmp_path):
     img = cv2.imread(str(path))
     assert img.shape == (96, 96, 3)
     assert (img < 250).any()  # something was drawn on the white background
+
+
+def _styled(category: str, style: str, seed: int):
+    """An instance of ``style`` of ``category`` sampled from a fixed seed."""
+    family = get_family(category)
+    rng = np.random.default_rng([seed, 99])
+    held = style in family.held_out_styles
+    for _ in range(500):
+        p = family.sample_params(rng, held_out=held)
+        if family.style_of(p) == style:
+            return family.build(p)
+    raise AssertionError(f"{category} style {style!r} not drawn in 500 samples")
+
+
+STYLE_CASES = [(c, s) for c in CATEGORIES for s in get_family(c).styles]
+
+
+@pytest.mark.parametrize("category,style", STYLE_CASES)
+def test_every_style_keypoints_on_rendered_object(category, style):
+    """Each style's keypoints lie on the mesh and project onto the rendered object: every
+    existing keypoint passes the depth test in some of 8 views, and a keypoint that passes
+    it projects onto the object mask (or the pixel next to it); the style is one
+    connected object."""
+    from mvkp_jax import geometry
+    from mvkp_jax.render import Renderer
+
+    schema = keypoints.get_schema(category)
+    views = [(az, 25.0, 0.0) for az in np.arange(8) * 45.0 + 10.0]
+    with Renderer(96, 96, smooth=True) as renderer:
+        for seed in (0, 1):
+            inst = _styled(category, style, seed)
+            exists = inst.keypoint_exists()
+            assert inst.keypoints.shape == (schema.num_keypoints, 3)
+            dist = point_triangle_distance(inst.keypoints, inst.mesh.triangles)
+            assert dist.max() < 0.01, (style, dist.round(4))
+            seen = np.zeros(schema.num_keypoints, bool)
+            for view in views:
+                out = renderer.render(inst.mesh, *view, 3.0)
+                pix, depth = geometry.project_points(inst.keypoints, *view, 3.0,
+                                                     renderer.intrinsics)
+                vis = keypoints.visible_by_depth(depth, pix, out.depth, tol=0.03)
+                col, row = np.floor(pix[vis]).astype(int).T
+                # Keypoints sit on silhouette corners: allow the pixel next to the mask.
+                assert ndi.binary_dilation(out.mask, np.ones((3, 3)))[row, col].all()
+                seen |= vis
+            assert seen[exists].all(), (style, seed, np.flatnonzero(~seen & exists))
+    assert surface_components(inst.mesh) == 1, inst.params
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_held_out_styles_are_sampled_apart(category):
+    family = get_family(category)
+    assert family.held_out_styles and set(family.held_out_styles) < set(family.styles)
+    assert not family.is_held_out(family.template_params)
+    rng = np.random.default_rng(0)
+    inside = {family.style_of(family.sample_params(rng, held_out=False)) for _ in range(60)}
+    outside = {family.style_of(family.sample_params(rng, held_out=True)) for _ in range(60)}
+    assert inside == set(family.styles) - set(family.held_out_styles)
+    assert outside == set(family.held_out_styles)
+    anything = {family.style_of(family.sample_params(rng)) for _ in range(200)}
+    assert anything == set(family.styles)
+
+
+def test_style_pick_reference():
+    from mvkp_jax.shapes import styles
+
+    names, w = ["a", "b", "c"], [0.5, 0.3, 0.2]
+    draws = [styles.pick(np.random.default_rng(i), names, w) for i in range(20)]
+    ref = [str(np.random.default_rng(i).choice(names, p=w)) for i in range(20)]
+    assert draws == ref  # held_out=None is exactly numpy's weighted choice
+    rng = np.random.default_rng(1)
+    got = [styles.pick(rng, names, w, ["b"], True) for _ in range(10)]
+    assert got == ["b"] * 10
+    with pytest.raises(ValueError, match="not among"):
+        styles.pick(rng, names, w, ["d"], False)
+
+
+def test_five_star_base_feet_are_the_diagonal_casters():
+    inst = _styled("chair", "office", 0)
+    feet = inst.keypoints[:4, [0, 2]]
+    # Four of five spokes 72 degrees apart on one circle: around the footprint, three
+    # neighbours are a 72-degree chord apart and one pair (the fifth spoke's) a 144-degree
+    # chord: ratio sin 72 / sin 36 (the golden ratio). Translation-invariant, as the mesh
+    # is centred on its bounding box.
+    ring = feet[[0, 1, 2, 3]]  # FL, FR, BR, BL go round the footprint
+    chords = np.sort(np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1))
+    np.testing.assert_allclose(chords[:3], chords[0], rtol=1e-9)
+    np.testing.assert_allclose(chords[3] / chords[0], np.sin(np.radians(72)) /
+                               np.sin(np.radians(36)), rtol=1e-9)
+
+
+def test_backless_styles_mark_back_corners_absent():
+    stools = [_styled("chair", "stool", seed) for seed in range(8)]
+    assert {s.params["has_back"] for s in stools} == {True, False}
+    assert all(s.absent == (() if s.params["has_back"] else (8, 9)) for s in stools)
+    stool = next(s for s in stools if s.absent)
+    np.testing.assert_array_equal(stool.keypoint_exists(), np.arange(10) < 8)
+    assert template_instance("chair").absent == ()

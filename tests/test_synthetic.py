@@ -54,9 +54,11 @@ def test_split_is_by_instance(dataset_dir):
     owners = {}
     for inst, split in zip(ann["instance"], ann["split"]):
         assert owners.setdefault(int(inst), str(split)) == str(split)
-    assert set(owners.values()) == set(synthetic.SPLITS)
-    sets = [set(synthetic.load_synthetic(dataset_dir, s).instances) for s in synthetic.SPLITS]
+    assert set(owners.values()) == set(synthetic.SPLITS)  # no test_ood asked for
+    sets = [set(synthetic.load_synthetic(dataset_dir, s).instances)
+            for s in synthetic.SPLITS]
     assert not (sets[0] & sets[1] or sets[0] & sets[2] or sets[1] & sets[2])
+    assert len(synthetic.load_synthetic(dataset_dir, "test_ood")) == 0
 
 
 def test_split_instances_fractions():
@@ -65,6 +67,48 @@ def test_split_instances_fractions():
     small = synthetic.split_instances(3, seed=0)
     assert sorted(small) == ["test", "train", "val"]
     np.testing.assert_array_equal(names, synthetic.split_instances(100, 0, (0.7, 0.2, 0.1)))
+    four = synthetic.split_instances(100, seed=0, fractions=(0.6, 0.1, 0.1, 0.2))
+    assert [int(np.sum(four == s)) for s in synthetic.ALL_SPLITS] == [60, 10, 10, 20]
+    assert sorted(synthetic.split_instances(4, 0, (0.9, 0.0, 0.0, 0.1))) == [
+        "test", "test_ood", "train", "val"]
+    assert "test_ood" not in synthetic.split_instances(10, 0, (0.8, 0.1, 0.1, 0.0))
+    with pytest.raises(ValueError, match="fractions"):
+        synthetic.split_instances(10, 0, (0.5, 0.5))
+
+
+def test_out_of_family_split_holds_the_held_out_styles(tmp_path):
+    """The split is checked by instance parameters: held-out styles (office chairs,
+    stools) are exactly the test_ood instances, never in train/val/test."""
+    config = dataclasses.replace(SCENE, split_fractions=(0.4, 0.15, 0.15, 0.3))
+    root = _generate(tmp_path / "ood", num_images=30, config=config)  # 10 instances
+    meta = json.loads((root / "meta.json").read_text())
+    ann = _annotations(root)
+    family = get_family("chair")
+    assert meta["held_out_styles"] == list(family.held_out_styles) == ["office", "stool"]
+    assert meta["counts"]["test_ood"] == 9  # 3 instances x 3 views
+    for inst, split in zip(ann["instance"], ann["split"]):
+        params = meta["instance_params"][int(inst)]
+        assert family.is_held_out(params) == (split == "test_ood"), (split, params["style"])
+    ood = synthetic.load_synthetic(root, "test_ood")
+    assert len(ood) == 9 and set(ood.instances).isdisjoint(
+        synthetic.load_synthetic(root, "train").instances)
+    validate_batch(ood.batch(np.arange(len(ood))))
+    # A style's absent keypoints (a backless stool's back corners) are never visible.
+    for i, inst in enumerate(ann["instance"]):
+        built = family.build(meta["instance_params"][int(inst)])
+        assert not ann["keypoint_visible"][i][list(built.absent)].any()
+        _, dense_ok = keypoints.densify(keypoints.get_schema("chair"), built.keypoints,
+                                        built.keypoint_exists())
+        assert not ann["dense_visible"][i][~dense_ok].any()
+
+
+def test_old_format_version_is_a_clear_error(tmp_path):
+    root = _generate(tmp_path / "old", num_images=3)
+    meta_path = root / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta_path.write_text(json.dumps({**meta, "format_version": 1}))
+    with pytest.raises(ValueError, match="format_version 1.*regenerate"):
+        synthetic.load_synthetic(root, "all")
 
 
 def test_keypoints_match_independent_projection(dataset_dir):

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from mvkp_jax import geometry, render
+from mvkp_jax import geometry, keypoints, render
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.data.synthetic import SceneConfig, random_lights
 from mvkp_jax.shapes import get_family, template_instance
@@ -44,9 +44,18 @@ def _clean_renders(models: list[Any], category: str, angles: np.ndarray, image_s
             kwargs = {}
             if rng is not None:
                 kwargs["lights"], kwargs["ambient"] = random_lights(rng, a)
-            views.append(render.render_view(renderer, model.mesh, model.keypoints, category,
-                                            a, image_size, render.DEFAULT_DISTANCE,
-                                            depth_tol=SceneConfig.visibility_tol, **kwargs))
+            view = render.render_view(renderer, model.mesh, model.keypoints, category, a,
+                                      image_size, render.DEFAULT_DISTANCE,
+                                      depth_tol=SceneConfig.visibility_tol, **kwargs)
+            absent = list(getattr(model, "absent", ()))
+            if absent:  # keypoints the style has no counterpart for are never visible
+                exists = np.ones(len(view.keypoint_visible), bool)
+                exists[absent] = False
+                _, dense_exists = keypoints.densify(keypoints.get_schema(category),
+                                                    model.keypoints, exists)
+                view.keypoint_visible &= exists
+                view.dense_visible &= dense_exists
+            views.append(view)
     return _views_to_batch(views, ids)
 
 
@@ -74,11 +83,12 @@ def random_template_renders(category: str, n: int, image_size: int, rng: np.rand
 def render_clean_instances(category: str, n: int, image_size: int, rng: np.random.Generator,
                            views_per_instance: int = 4) -> dict[str, np.ndarray]:
     """Clean renders of many procedural instances at random views and lights (the "D"
-    regime, as Render-for-CNN's synthetic data): a batch of ``n`` images; instance ids
-    count the instances of this call."""
+    regime, as Render-for-CNN's synthetic data), in-family styles only: a batch of ``n``
+    images; instance ids count the instances of this call."""
     family = get_family(category)
     ids = np.arange(n) // views_per_instance
-    built = [family.sample(rng) for _ in range(int(ids[-1]) + 1)] if n else []
+    # In-family styles only: the held-out ones are for the out-of-family test alone.
+    built = [family.sample(rng, held_out=False) for _ in range(int(ids[-1]) + 1)] if n else []
     angles = render.sample_random_views(rng, n)
     return _clean_renders([built[i] for i in ids], category, angles, image_size, ids,
                           rng)

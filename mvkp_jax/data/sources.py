@@ -51,6 +51,9 @@ class ExperimentData:
     template_pool: dict[str, np.ndarray]   # random template renders (stage 1)
     template_views: dict[str, np.ndarray]  # the m fixed views (stage 2)
     clean: Dataset | None = None           # "D" regime renders of other instances
+    # Shifted test splits of a synthetic set when it has them (``synthetic.EXTRA_SPLITS``:
+    # "test_ood", the held-out styles), by name.
+    extra: dict[str, Dataset] = dataclasses.field(default_factory=dict)
     _loaded: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict,
                                                                   repr=False)
 
@@ -86,9 +89,10 @@ class ExperimentData:
     def split_arrays(self, split: str) -> dict[str, np.ndarray]:
         """All of a split's pose-labelled examples as one batch (loaded once, kept)."""
         if split not in self._loaded:
-            dataset = {"train": self.train, "val": self.val, "test": self.test}.get(split)
+            named = {"train": self.train, "val": self.val, "test": self.test, **self.extra}
+            dataset = named.get(split)
             if dataset is None:
-                raise ValueError(f"unknown split {split!r}; valid: train, val, test")
+                raise ValueError(f"unknown split {split!r}; valid: {', '.join(named)}")
             batch = dataset.batch(np.arange(len(dataset)))
             if "has_pose" in batch:
                 keep = np.asarray(batch["has_pose"], bool)
@@ -112,8 +116,11 @@ def _template(config: ml_collections.ConfigDict):
 def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]:
     d = config.data
     root = Path(d.root) if d.root else workdir / "data" / config.category
-    total = int(d.num_train) + int(d.num_val) + int(d.num_test)
-    fractions = tuple(int(n) / total for n in (d.num_train, d.num_val, d.num_test))
+    counts = [int(d.num_train), int(d.num_val), int(d.num_test)]
+    if int(d.get("num_test_ood", 0)):  # out-of-family test split (held-out styles)
+        counts.append(int(d.num_test_ood))
+    total = sum(counts)
+    fractions = tuple(n / total for n in counts)
     scene = synthetic.SceneConfig(split_fractions=fractions)
     if not (root / "annotations.npz").exists():
         logging.info("generating %d %s images into %s", total, config.category, root)
@@ -123,6 +130,14 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
                            progress=bool(config.progress))
     return tuple(synthetic.load_synthetic(root, split, cache_images=True)
                  for split in synthetic.SPLITS)
+
+
+def _synthetic_extra_splits(config, workdir: Path) -> dict[str, Dataset]:
+    """The non-empty shifted test splits (``synthetic.EXTRA_SPLITS``) of the synthetic set."""
+    root = Path(config.data.root) if config.data.root else workdir / "data" / config.category
+    loaded = {s: synthetic.load_synthetic(root, s, cache_images=True)
+              for s in synthetic.EXTRA_SPLITS}
+    return {s: ds for s, ds in loaded.items() if len(ds)}
 
 
 def _real_splits(config) -> tuple[Dataset, Dataset, Dataset]:
@@ -140,8 +155,10 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     d = config.data
     if d.regime not in REGIMES:
         raise ValueError(f"data.regime must be one of {REGIMES}; got {d.regime!r}")
+    extra = {}
     if d.source == "synthetic":
         train, val, test = _synthetic_splits(config, workdir)
+        extra = _synthetic_extra_splits(config, workdir)
     else:
         train, val, test = _real_splits(config)
     size, seed = int(d.image_size), int(config.seed)
@@ -172,4 +189,4 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
             lambda: clean_renders.render_clean_instances(config.category, int(d.num_clean_renders),
                                                      size, np.random.default_rng([seed, 2]))))
     return ExperimentData(train=train, val=val, test=test, template_pool=pool,
-                          template_views=views, clean=clean)
+                          template_views=views, clean=clean, extra=extra)

@@ -4,20 +4,29 @@ Images are random procedural instances (``mvkp_jax.shapes``, never the template)
 Pascal3D+-like viewpoints, with random lights, procedural or photographic backgrounds,
 truncated crops and occluders, cropped like real data (jittered object box, long side to
 ``image_size``, zero pad). Keypoint visibility combines the depth buffer, occluders and
-the crop window.
+the crop window; keypoints a style has no counterpart for (``ShapeInstance.absent``) are
+never visible.
 
-On-disk format (``FORMAT_VERSION`` 1) of a directory DIR::
+Splits are by instance and the train/val/test instances come from the family's in-family
+styles only. The optional ``test_ood`` split (a 4th entry of
+``SceneConfig.split_fractions``) holds instances of the family's held-out styles
+(``Family.held_out_styles``, e.g. office chairs and stools), never seen in any other
+split: the out-of-family test.
+
+On-disk format (``FORMAT_VERSION`` 2; 1 had no ``test_ood`` and no style hold-out) of a
+directory DIR::
 
   DIR/meta.json          category, image_size, seed, num_images, num_instances,
                          views_per_instance, per-split counts, format_version, the
-                         generation config, "complete" and each instance's parameters
+                         generation config, "complete", "held_out_styles" and each
+                         instance's parameters
   DIR/images/000000.png  RGB crops, image_size x image_size
   DIR/annotations.npz    one entry per image, in file order:
       filename (B,) str, angles (B, 3) f32 degrees (geometry convention), distance (B,) f32,
       box (B, 4) f32 crop box (x1, y1, x2, y2) in render pixels, keypoints (B, N, 2) f32
       and dense_keypoints (B, D, 2) f32 crop pixels (centres at +0.5),
       keypoint_visible (B, N) bool, dense_visible (B, D) bool, instance (B,) int32,
-      split (B,) str in SPLITS, occluded (B,) bool, truncated (B,) bool, category () str.
+      split (B,) str in ALL_SPLITS, occluded (B,) bool, truncated (B,) bool, category () str.
 
 Writing is resumable and crash-safe: each instance's views go to ``DIR/chunks/<id>.npz``
 (atomically) after its images; the merged ``annotations.npz`` is written LAST, through a
@@ -49,8 +58,10 @@ from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.shapes import get_family
 from mvkp_jax.shapes.instance import ShapeInstance
 
-FORMAT_VERSION = 1
-SPLITS = ("train", "val", "test")
+FORMAT_VERSION = 2
+SPLITS = ("train", "val", "test")  # the in-family splits
+EXTRA_SPLITS = ("test_ood",)  # optional shifted test splits (module docstring)
+ALL_SPLITS = SPLITS + EXTRA_SPLITS
 ANNOTATION_KEYS = ("filename", "angles", "distance", "box", "keypoints", "keypoint_visible",
                    "dense_keypoints", "dense_visible", "instance", "split", "occluded",
                    "truncated", "category")
@@ -71,7 +82,8 @@ class SceneConfig:
     # Depth-test tolerance (scene units, object diagonal 1): keypoints sit on part corners
     # and leg ends, where 1 cm flags visible leg feet as hidden by the leg's own side.
     visibility_tol: float = 0.03
-    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    # Instance fractions of (train, val, test[, test_ood]); test_ood: the held-out styles.
+    split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
 
 
 def sample_viewpoint(rng: np.random.Generator, config: SceneConfig = SceneConfig()
@@ -127,10 +139,12 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
     angles, distance = sample_viewpoint(rng, config)
     lights, ambient = random_lights(rng, angles)
     out = renderer.render(instance.mesh, *angles, distance, lights=lights, ambient=ambient)
-    dense3d, _ = keypoints.densify(schema, instance.keypoints)
+    exists = instance.keypoint_exists()
+    dense3d, dense_exists = keypoints.densify(schema, instance.keypoints, exists)
     pts = np.concatenate([instance.keypoints, dense3d])
     pix, depth = geometry.project_points(pts, *angles, distance, renderer.intrinsics)
     visible = keypoints.visible_by_depth(depth, pix, out.depth, tol=config.visibility_tol)
+    visible &= np.concatenate([exists, dense_exists])
     obj_box = preprocess.box_from_mask(out.mask)
     box, truncated = _jitter_box(rng, obj_box, config)
     visible &= ((pix[:, 0] >= box[0]) & (pix[:, 0] < box[2]) & (pix[:, 1] >= box[1])
@@ -163,18 +177,27 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
 
 def split_instances(num_instances: int, seed: int,
                     fractions: Sequence[float] = (0.8, 0.1, 0.1)) -> np.ndarray:
-    """Seeded split name per instance (num_instances,): disjoint train/val/test instances.
+    """Seeded split name per instance (num_instances,): disjoint instances per split.
 
-    With at least 3 instances each split gets at least one.
+    Args:
+      fractions: instance fractions of (train, val, test) or (train, val, test, test_ood).
+    With at least as many instances as requested splits, each split asked for (val and
+    test always, test_ood when its fraction is > 0) gets at least one.
     """
+    if not 3 <= len(fractions) <= len(ALL_SPLITS) or min(fractions) < 0:
+        raise ValueError(f"fractions must be 3 to {len(ALL_SPLITS)} non-negative numbers for "
+                         f"{ALL_SPLITS}; got {tuple(fractions)}")
     perm = np.random.default_rng([seed, 7]).permutation(num_instances)
-    n_val = int(round(fractions[1] * num_instances))
-    n_test = int(round(fractions[2] * num_instances))
-    if num_instances >= 3:
-        n_val, n_test = max(n_val, 1), max(n_test, 1)
-    names = np.full(num_instances, "train", dtype="<U5")
-    names[perm[:n_val]] = "val"
-    names[perm[n_val:n_val + n_test]] = "test"
+    extra = ALL_SPLITS[1:len(fractions)]
+    wanted = [f > 0 or name in SPLITS for name, f in zip(extra, fractions[1:])]
+    counts = [int(round(f * num_instances)) for f in fractions[1:]]
+    if num_instances >= 1 + sum(wanted):
+        counts = [max(c, int(w)) for c, w in zip(counts, wanted)]
+    names = np.full(num_instances, "train", dtype=f"<U{max(map(len, ALL_SPLITS))}")
+    start = 0
+    for name, count in zip(extra, counts):
+        names[perm[start:start + count]] = name
+        start += count
     return names
 
 
@@ -259,7 +282,8 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     with render.Renderer(side, side, focal, smooth=True) as renderer:
         for inst_id in tqdm(range(num_instances), desc=f"{category} instances",
                             disable=not progress):
-            p = family.sample_params(np.random.default_rng([seed, inst_id, 0]))
+            p = family.sample_params(np.random.default_rng([seed, inst_id, 0]),
+                                     held_out=bool(splits[inst_id] == "test_ood"))
             params.append(p)
             first, last = inst_id * views, min((inst_id + 1) * views, num_images)
             chunk_path = root / "chunks" / f"{inst_id:06d}.npz"
@@ -273,12 +297,12 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
             chunks.append(chunk)
     arrays = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
     arrays["category"] = np.array(category)
-    counts = {s: int(np.sum(arrays["split"] == s)) for s in SPLITS}
+    counts = {s: int(np.sum(arrays["split"] == s)) for s in ALL_SPLITS}
     _write_json_atomic(root / "meta.json", {
         "config": wanted, "complete": True, "category": category, "image_size": image_size,
         "seed": seed, "num_images": num_images, "num_instances": num_instances,
         "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
-        "instance_params": params})
+        "held_out_styles": list(family.held_out_styles), "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
     shutil.rmtree(root / "chunks", ignore_errors=True)
     return root
@@ -368,7 +392,8 @@ class SyntheticDataset:
 
 def load_synthetic(root: str | Path, split: str = "train", *,
                    cache_images: bool = False) -> SyntheticDataset:
-    """Open a set written by ``generate``; ``split`` in ``SPLITS`` or "all".
+    """Open a set written by ``generate``; ``split`` in ``ALL_SPLITS`` or "all" (a split
+    the set was not generated with is empty).
 
     Raises:
       FileNotFoundError: naming the missing meta or annotation file (an incomplete run:
@@ -376,8 +401,8 @@ def load_synthetic(root: str | Path, split: str = "train", *,
       ValueError: naming the corrupt file, or for an unknown split.
     """
     root = Path(root)
-    if split not in SPLITS + ("all",):
-        raise ValueError(f"split must be one of {SPLITS + ('all',)}; got {split!r}")
+    if split not in ALL_SPLITS + ("all",):
+        raise ValueError(f"split must be one of {ALL_SPLITS + ('all',)}; got {split!r}")
     meta_path, ann_path = root / "meta.json", root / "annotations.npz"
     if not meta_path.exists():
         raise FileNotFoundError(f"{meta_path} not found: not a synthetic set")
@@ -390,7 +415,8 @@ def load_synthetic(root: str | Path, split: str = "train", *,
                                 f"it with the same arguments to resume")
     if meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{meta_path}: format_version {meta.get('format_version')!r}, "
-                         f"expected {FORMAT_VERSION}")
+                         f"expected {FORMAT_VERSION}: written by another version of the "
+                         f"generator; regenerate it (overwrite=True or a new directory)")
     try:
         with np.load(ann_path, allow_pickle=False) as z:
             ann = {k: z[k] for k in ANNOTATION_KEYS}

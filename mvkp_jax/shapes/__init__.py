@@ -20,21 +20,34 @@ from mvkp_jax.shapes.instance import ShapeInstance
 
 @dataclasses.dataclass(frozen=True)
 class Family:
-    """A parametric family: ``build(sample_params(rng))`` gives a random instance."""
+    """A parametric family: ``build(sample_params(rng))`` gives a random instance.
+
+    ``style_of(params)`` names an instance's discrete style; the ``held_out_styles``
+    appear only in the out-of-family test split (``sample(rng, held_out=True)``).
+    """
 
     name: str
-    sample_params: Callable[[np.random.Generator], dict[str, Any]]
+    sample_params: Callable[..., dict[str, Any]]
     build: Callable[[dict[str, Any]], ShapeInstance]
     template_params: dict[str, Any]
+    style_of: Callable[[dict[str, Any]], str]
+    styles: tuple[str, ...]
+    held_out_styles: tuple[str, ...]
 
-    def sample(self, rng: np.random.Generator) -> ShapeInstance:
-        """One random instance."""
-        return self.build(self.sample_params(rng))
+    def sample(self, rng: np.random.Generator, held_out: bool | None = None
+               ) -> ShapeInstance:
+        """One random instance (``held_out``: see ``styles.pick``)."""
+        return self.build(self.sample_params(rng, held_out))
+
+    def is_held_out(self, params: dict[str, Any]) -> bool:
+        """Whether ``params`` is of a held-out (out-of-family) style."""
+        return self.style_of(params) in self.held_out_styles
 
 
 FAMILIES: dict[str, Family] = {
     m.__name__.rsplit(".", 1)[-1]: Family(m.__name__.rsplit(".", 1)[-1], m.sample_params,
-                                          m.build, m.TEMPLATE_PARAMS)
+                                          m.build, m.TEMPLATE_PARAMS, m.style_of,
+                                          tuple(m.STYLES), tuple(m.HELD_OUT_STYLES))
     for m in (chair, sofa, table, bed)
 }
 

@@ -14,10 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from mvkp_jax.shapes import materials, parts
+from mvkp_jax.shapes import materials, parts, styles
 from mvkp_jax.shapes.instance import ShapeInstance, finalize
 
 HEAD_STYLES = ("panel", "arched", "upholstered", "slats")
+STYLES = HEAD_STYLES  # the discrete style values (``style_of``)
+STYLE_KEY = "head_style"
+HELD_OUT_STYLES = ("slats",)  # only in the out-of-family test split
 FOOT_STYLES = ("none", "panel", "posts")
 
 TEMPLATE_PARAMS: dict[str, Any] = {
@@ -30,10 +33,20 @@ TEMPLATE_PARAMS: dict[str, Any] = {
 }
 
 
-def sample_params(rng: np.random.Generator) -> dict[str, Any]:
-    """Draw one bed's parameters (plain Python values)."""
+def style_of(p: dict[str, Any]) -> str:
+    """The discrete style of parameters ``p``."""
+    return str(p[STYLE_KEY])
+
+
+def sample_params(rng: np.random.Generator, held_out: bool | None = None
+                  ) -> dict[str, Any]:
+    """Draw one bed's parameters (plain Python values).
+
+    ``held_out``: None any style, False in-family styles only, True only the held-out
+    ``HELD_OUT_STYLES`` (see ``styles.pick``).
+    """
     u = rng.uniform
-    head_style = str(rng.choice(HEAD_STYLES, p=[0.3, 0.2, 0.3, 0.2]))
+    head_style = styles.pick(rng, HEAD_STYLES, [0.3, 0.2, 0.3, 0.2], HELD_OUT_STYLES, held_out)
     frame_mat, frame = materials.random_finish(rng, ("wood", "paint", "fabric"), (0.6, 0.2, 0.2))
     head = (materials.random_color(rng, str(rng.choice(["fabric", "leather"])))
             if head_style == "upholstered" else frame)

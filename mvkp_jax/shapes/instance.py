@@ -22,6 +22,9 @@ class ShapeInstance:
       keypoints: (N, 3) sparse keypoints in the schema order, same frame and scale as mesh.
       params: the sampled parameters (plain Python values) that define the object.
       parts: the individual part meshes (same frame), for connectivity checks.
+      absent: sparse keypoint indices with no physical counterpart on this style (a
+        backless stool's back corners): they are stored at a nearby surface point and
+        always marked not visible.
     """
 
     category: str
@@ -29,10 +32,17 @@ class ShapeInstance:
     keypoints: np.ndarray
     params: dict[str, Any]
     parts: tuple[trimesh.Trimesh, ...]
+    absent: tuple[int, ...] = ()
+
+    def keypoint_exists(self) -> np.ndarray:
+        """(N,) bool: False for the ``absent`` keypoints."""
+        exists = np.ones(len(self.keypoints), bool)
+        exists[list(self.absent)] = False
+        return exists
 
 
 def finalize(category: str, parts: Sequence[trimesh.Trimesh], keypoints: np.ndarray,
-             params: dict[str, Any]) -> ShapeInstance:
+             params: dict[str, Any], absent: Sequence[int] = ()) -> ShapeInstance:
     """Centre and scale parts and keypoints (K, 3) together to bounding-box diagonal 1."""
     mesh = parts_lib.combine(parts)
     lo, hi = mesh.bounds
@@ -46,4 +56,5 @@ def finalize(category: str, parts: Sequence[trimesh.Trimesh], keypoints: np.ndar
         moved.append(part)
     mesh.apply_transform(transform)
     kp = (np.asarray(keypoints, float) - centre) * scale
-    return ShapeInstance(category, mesh, kp, dict(params), tuple(moved))
+    return ShapeInstance(category, mesh, kp, dict(params), tuple(moved),
+                         tuple(sorted(int(i) for i in absent)))

@@ -14,10 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from mvkp_jax.shapes import materials, parts
+from mvkp_jax.shapes import materials, parts, styles
 from mvkp_jax.shapes.instance import ShapeInstance, finalize
 
 ARM_STYLES = ("none", "box", "rounded", "rolled")
+STYLES = ARM_STYLES  # the discrete style values (``style_of``)
+STYLE_KEY = "arm_style"
+HELD_OUT_STYLES = ("none", "rolled")  # only in the out-of-family test split
 
 TEMPLATE_PARAMS: dict[str, Any] = {
     "seats": 2, "seat_unit": 0.65, "depth": 0.9, "foot_height": 0.0, "base_top": 0.32,
@@ -29,11 +32,21 @@ TEMPLATE_PARAMS: dict[str, Any] = {
 }
 
 
-def sample_params(rng: np.random.Generator) -> dict[str, Any]:
-    """Draw one sofa's parameters (plain Python values)."""
+def style_of(p: dict[str, Any]) -> str:
+    """The discrete style of parameters ``p``."""
+    return str(p[STYLE_KEY])
+
+
+def sample_params(rng: np.random.Generator, held_out: bool | None = None
+                  ) -> dict[str, Any]:
+    """Draw one sofa's parameters (plain Python values).
+
+    ``held_out``: None any style, False in-family styles only, True only the held-out
+    ``HELD_OUT_STYLES`` (see ``styles.pick``).
+    """
     u = rng.uniform
     seats = int(rng.choice([2, 3], p=[0.45, 0.55]))
-    arm_style = str(rng.choice(ARM_STYLES, p=[0.12, 0.38, 0.3, 0.2]))
+    arm_style = styles.pick(rng, ARM_STYLES, [0.12, 0.38, 0.3, 0.2], HELD_OUT_STYLES, held_out)
     base_top = u(0.22, 0.36)
     ct = u(0.08, 0.18)
     body_mat, body = materials.random_finish(rng, ("fabric", "leather"), (0.75, 0.25))

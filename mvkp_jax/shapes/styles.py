@@ -1,0 +1,36 @@
+"""Discrete styles and the out-of-family hold-out.
+
+Each family names one discrete style parameter; some of its values are *held out*: they
+only ever appear in the out-of-family test split (``test_ood``), never in training,
+validation or the in-family test split. ``pick`` draws a style under that restriction.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+
+def pick(rng: np.random.Generator, names: Sequence[str], weights: Sequence[float],
+         held_out_names: Sequence[str] = (), held_out: bool | None = None) -> str:
+    """One of ``names`` with probabilities ``weights``.
+
+    Args:
+      held_out_names: the family's held-out values among ``names``.
+      held_out: None draws from all names (exactly ``rng.choice(names, p=weights)``);
+        False only from the in-family names; True only from the held-out ones.
+    """
+    names = list(names)
+    w = np.asarray(weights, float)
+    if len(w) != len(names):
+        raise ValueError(f"{len(names)} style names but {len(w)} weights")
+    if held_out is not None:
+        bad = [n for n in held_out_names if n not in names]
+        if bad:
+            raise ValueError(f"held-out styles {bad} are not among {names}")
+        keep = np.array([(n in held_out_names) == held_out for n in names])
+        if not keep.any():
+            raise ValueError(f"no style left among {names} with held_out={held_out}")
+        w = np.where(keep, w, 0.0)
+    return str(rng.choice(names, p=w / w.sum()))
