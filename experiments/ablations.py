@@ -1,4 +1,4 @@
-"""The paper's ablations on one class (chair by default), each a set of runs with a table and
+r"""The paper's ablations on one class (chair by default), each a set of runs with a table and
 a plot in ``<workdir>/<ablation>/``:
 
   views          m = 1..7 template views (the paper's Figure: Acc_pi/6 and MedErr vs m)

@@ -1,4 +1,4 @@
-"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.data.synthetic``).
+r"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.data.synthetic``).
 
   python -m experiments.make_data --category=chair --num_images=5000 --image_size=224 \
       --out=data/chair [--seed=0] [--backgrounds_dir=photos/] [--views_per_instance=8]

@@ -1,4 +1,4 @@
-"""Predict viewpoints of object crops with a trained workdir.
+r"""Predict viewpoints of object crops with a trained workdir.
 
   python -m experiments.predict --workdir=runs/demo --images='crops/*.png' --output=pred.jsonl
   python -m experiments.predict --workdir=runs/demo --images='photos/*.jpg' \

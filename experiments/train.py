@@ -1,4 +1,4 @@
-"""Train (and evaluate) one experiment.
+r"""Train (and evaluate) one experiment.
 
   python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/quick
   python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/q5 \
@@ -10,6 +10,7 @@ Re-running the same command resumes from the last checkpoint of the unfinished s
 """
 
 import sys
+from pathlib import Path
 
 from absl import app, flags
 from ml_collections import config_flags
@@ -36,6 +37,18 @@ def main(argv):
     runtime.quiet_library_logs()
     pipeline.train_and_evaluate(_CONFIG.value, _WORKDIR.value, evaluate=_EVALUATE.value,
                                 stages=_STAGES.value)
+    if sharding.is_primary():
+        _print_outputs(Path(_WORKDIR.value), stages=_STAGES.value)
+
+
+def _print_outputs(workdir: Path, *, stages: str) -> None:
+    """Where the report and the checkpoints of the finished run are."""
+    report_dir = "descriptor_report" if stages == "descriptor" else "report"
+    report = workdir / report_dir / "report.md"
+    if report.exists():
+        print(f"report: {report}")
+    for checkpoint in sorted(p for p in (workdir / "checkpoints").glob("*") if p.is_dir()):
+        print(f"checkpoint: {checkpoint}")
 
 
 def _parse_flags(argv):

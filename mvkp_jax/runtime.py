@@ -6,8 +6,6 @@ import logging
 import os
 from pathlib import Path
 
-import jax
-
 
 def enable_compilation_cache(directory: str | os.PathLike | None = None) -> Path:
     """Persist XLA compilations across processes (``MVKP_JAX_CACHE_DIR`` or ~/.cache).
@@ -17,6 +15,8 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> Path
     """
     path = Path(directory or os.environ.get("MVKP_JAX_CACHE_DIR")
                 or Path.home() / ".cache" / "mvkp_jax" / "xla")
+    import jax
+
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -41,3 +41,23 @@ def quiet_library_logs(prefixes: tuple[str, ...] = ("orbax",)) -> None:
     from absl import logging as absl_logging
 
     absl_logging.get_absl_handler().addFilter(_DropLibraryInfo(prefixes))
+
+
+class _DropBackendProbe(logging.Filter):
+    """Drops JAX's INFO "Unable to initialize backend 'tpu' / 'proxy'" lines.
+
+    JAX probes every backend plugin it knows at start-up and logs each absent one at INFO
+    (``jax._src.xla_bridge``); absl's handler shows INFO, so every run printed them. A backend
+    that was asked for and fails still raises.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.WARNING or not str(record.msg).startswith(
+            "Unable to initialize backend")
+
+
+def quiet_backend_probe() -> None:
+    """Install ``_DropBackendProbe`` on JAX's backend logger (idempotent; imports no JAX)."""
+    logger = logging.getLogger("jax._src.xla_bridge")
+    if not any(isinstance(f, _DropBackendProbe) for f in logger.filters):
+        logger.addFilter(_DropBackendProbe())

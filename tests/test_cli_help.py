@@ -1,0 +1,65 @@
+"""Entry points start quietly and their --help shows the docstring intact and every flag."""
+
+import logging
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mvkp_jax import runtime
+
+REPO = Path(__file__).resolve().parents[1]
+MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "report"]
+
+
+def _docstring_lines(source: str) -> list[str]:
+    """The module docstring's lines as written in the file (backslashes and all)."""
+    match = re.match(r'\s*r?"""(.*?)"""', source, re.S)
+    assert match, "no module docstring"
+    return [line.rstrip() for line in match.group(1).splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize("module", MODULES)
+def test_help_shows_the_docstring_and_every_flag(module):
+    path = REPO / "experiments" / f"{module}.py"
+    if not path.exists():
+        pytest.skip(f"{path.name} not present")
+    source = path.read_text()
+    out = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--help"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    # absl's --help exits with status 1 after printing the usage to stdout.
+    assert out.returncode in (0, 1) and "flags:" in out.stdout, out.stderr[-2000:]
+    printed = [line.rstrip() for line in out.stdout.splitlines()]
+    for line in _docstring_lines(source):
+        assert line in printed, f"--help of {module} lost the docstring line {line!r}"
+    helps = dict(re.findall(r"^  --(?:\[no\])?(\w+):(.*)$", out.stdout, re.M))
+    defined = re.findall(r"DEFINE_\w+\(\s*\"(\w+)\"", source)
+    assert defined, f"{module} defines no flags?"
+    for name in defined:
+        assert name in helps, f"--{name} missing from --help of {module}"
+        assert helps[name].strip(), f"--{name} of {module} has no help text"
+
+
+def test_backend_probe_lines_are_dropped_and_nothing_else():
+    filt = runtime._DropBackendProbe()
+
+    def record(level, msg):
+        return logging.LogRecord("jax._src.xla_bridge", level, "xla_bridge.py", 1, msg, (),
+                                 None)
+
+    assert not filt.filter(record(logging.INFO, "Unable to initialize backend 'tpu': no"))
+    assert not filt.filter(record(logging.INFO, "Unable to initialize backend 'proxy': x"))
+    assert filt.filter(record(logging.WARNING, "Unable to initialize backend 'cuda': x"))
+    assert filt.filter(record(logging.INFO, "Platform 'cpu' is experimental"))
+
+
+def test_an_absl_program_starts_without_backend_info_lines():
+    code = ("from absl import app\nimport mvkp_jax, jax\n"
+            "app.run(lambda argv: print(len(jax.devices())))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert int(out.stdout.strip()) >= 1
+    assert "Unable to initialize backend" not in out.stderr, out.stderr
