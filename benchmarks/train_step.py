@@ -165,11 +165,21 @@ def make_template_pair_loss_fn(contrastive_fn, *, stride: int):
     return loss_fn
 
 
+def peer_contrastive_kwargs(config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """The contrastive loss settings both frameworks run: the config's, with the mining radius
+    fixed in cells and no coincidence rule, which is what the torch peer implements."""
+    kw = {**losses.loss_defaults("contrastive"),
+          **losses.loss_kwargs_from_config(config.descriptor)}
+    radius = kw["hard_min_cells"] if kw["hard_min_cells"] is not None else 4.0
+    return {"margin": float(kw["margin"]), "hard_fraction": float(kw["hard_fraction"]),
+            "hard_min_cells": float(radius), "random_min_cells": 0.0}
+
+
 def build_jax(case: Case, config: ml_collections.ConfigDict):
     """(model, graphdef, state, loss_fn, train_step) of the case, as the pipeline builds them."""
     if case.stage == "descriptor":
         model = DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(0))
-        contrastive = losses.get_loss(config.descriptor.loss, **dict(config.descriptor.loss_kwargs))
+        contrastive = losses.get_loss(config.descriptor.loss, **peer_contrastive_kwargs(config))
         if case.templates in (None, case.batch):
             loss_fn = make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride)
         else:
@@ -229,7 +239,7 @@ def torch_args(case: Case, config: ml_collections.ConfigDict) -> dict[str, Any]:
                             "descriptor_dim": int(e.descriptor_dim),
                             "use_conv_stn": bool(e.use_conv_stn)}
     if case.stage == "descriptor":
-        kw = dict(config.descriptor.loss_kwargs)
+        kw = peer_contrastive_kwargs(config)
         return {**args, "stride": DescriptorEncoder.stride, "margin": float(kw["margin"]),
                 "hard_fraction": float(kw["hard_fraction"]),
                 "hard_min_cells": float(kw["hard_min_cells"]),

@@ -193,7 +193,7 @@ def test_hard_negatives_used_only_beyond_radius(form, fn):
     want = np_contrastive(desc1, desc2, p1, p2, valid, [{0: 1, 1: 0}], [[True, True]],
                           margin=1.0, form=form)
     got, aux = fn(desc1, desc2, p1, p2, valid, jax.random.key(0), stride=STRIDE,
-                  hard_fraction=1.0)
+                  hard_fraction=1.0, hard_min_cells=4.0)
     np.testing.assert_allclose(got, want, rtol=1e-6)
     assert float(aux["hard_fraction"]) == 0.5  # point 0 only
     # With a radius of 10 cells no candidate qualifies: all negatives are random.
@@ -205,10 +205,67 @@ def test_hard_negatives_used_only_beyond_radius(form, fn):
     assert float(aux["hard_fraction"]) == 0.0
 
 
+def _widened(desc: np.ndarray, width: int) -> np.ndarray:
+    """The 1 x 12 case map padded on the right to 1 x ``width`` with the background value."""
+    out = np.zeros((1, 1, width, desc.shape[-1]), np.float32)
+    out[..., -1] = 1.0
+    out[:, :, :desc.shape[2]] = desc
+    return out
+
+
+@pytest.mark.parametrize("width,radius,hard_points", [
+    (12, 12 * 4 / 56, {0, 1}),   # radius 0.86 cells: point 1's nearest, 2 cells off, is hard
+    (56, 4.0, {0}),              # the authors' map: radius 4 cells, point 1 falls back
+    (112, 8.0, set()),           # radius 8 cells: point 0's nearest, 8 cells off, is not
+])
+def test_hard_radius_scales_with_the_map(width, radius, hard_points):
+    """Default radius = 4/56 of the map's longer side, checked in cells at three map sizes."""
+    desc1, desc2, p1, p2, valid = _hard_negative_case()
+    desc1, desc2 = _widened(desc1, width), _widened(desc2, width)
+    assert C.exclusion_radius(1, width) == pytest.approx(radius)
+    want = np_contrastive(desc1, desc2, p1, p2, valid, [{0: 1, 1: 0}],
+                          [[0 in hard_points, 1 in hard_points]], margin=1.0, form="code",
+                          radius=radius)
+    got, aux = losses.contrastive_loss(desc1, desc2, p1, p2, valid, jax.random.key(0),
+                                       stride=STRIDE)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert float(aux["hard_fraction"]) == len(hard_points) / 2
+
+
+def test_every_hard_negative_found_replaces_the_random_one_by_default():
+    desc1, desc2, p1, p2, valid = _hard_negative_case()
+    for seed in range(8):  # no random half: the same two points are hard for every key
+        _, aux = losses.contrastive_loss(desc1, desc2, p1, p2, valid, jax.random.key(seed),
+                                         stride=STRIDE)
+        assert float(aux["hard_fraction"]) == 1.0
+
+
+def test_random_negative_never_coincides_with_the_true_match():
+    """Points 0 and 1 share a location in image 2 (a shared skeleton endpoint): pairing them
+    as a random negative would push a match away from itself, so that pair is dropped."""
+    desc1, desc2, p1, p2 = _random_case(11, b=1, p=3)
+    p2[0, 1] = p2[0, 0]
+    p2[0, 2] = p2[0, 0] + [40.0, 0.0]  # far from both
+    valid = np.ones((1, 3), bool)
+    counts = set()
+    for seed in range(6):
+        _, aux = losses.contrastive_loss(desc1, desc2, p1, p2, valid, jax.random.key(seed),
+                                         stride=STRIDE, hard_fraction=0.0)
+        counts.add(float(aux["num_neg"]))
+        # the old rule (random_min_cells=0) keeps all three random negatives
+        _, old = losses.contrastive_loss(desc1, desc2, p1, p2, valid, jax.random.key(seed),
+                                         stride=STRIDE, hard_fraction=0.0,
+                                         random_min_cells=0.0)
+        assert float(old["num_neg"]) == 3
+    # a 3-cycle always pairs 0 and 1 once (one direction): exactly that negative goes
+    assert counts == {2.0}
+
+
 def test_hard_fraction_picks_that_share_of_points():
     desc1, desc2, p1, p2, valid = _hard_negative_case()
     fn = jax.jit(lambda key: losses.contrastive_loss(desc1, desc2, p1, p2, valid, key,
-                                                     stride=STRIDE, hard_fraction=0.5)[1])
+                                                     stride=STRIDE, hard_fraction=0.5,
+                                                     hard_min_cells=4.0)[1])
     fractions = {float(fn(jax.random.key(s))["hard_fraction"]) for s in range(16)}
     # floor(0.5 * 2) = 1 candidate: point 0 (hard) or point 1 (falls back), both occur.
     assert fractions == {0.0, 0.5}

@@ -5,6 +5,16 @@ line, e.g. ``--config.model.num_views=5``.
 """
 
 import ml_collections
+from ml_collections import config_dict
+
+from mvkp_jax import losses
+
+
+def _loss_section(name: str) -> ml_collections.ConfigDict:
+    """The keyword defaults of loss ``name`` (``None`` ones typed float, settable by flag)."""
+    return ml_collections.ConfigDict({
+        k: config_dict.placeholder(float) if v is None else v
+        for k, v in losses.loss_defaults(name).items()})
 
 
 def get_config() -> ml_collections.ConfigDict:
@@ -61,9 +71,13 @@ def get_config() -> ml_collections.ConfigDict:
     c.descriptor.weight_decay = 0.0
     c.descriptor.schedule = "cosine"
     c.descriptor.schedule_kwargs = ml_collections.ConfigDict()
-    c.descriptor.loss = "contrastive"
+    c.descriptor.loss = "contrastive"  # a name in losses.LOSSES or "package.module:callable"
+    # One section of hyper-parameters per built-in loss, filled from the loss's own keyword
+    # defaults (e.g. --config.descriptor.loss_kwargs.infonce.temperature=0.05); only the
+    # section of the chosen loss is used. An import-path loss reads the section named after
+    # its callable, which a config file adds (absent: the callable's own defaults).
     c.descriptor.loss_kwargs = ml_collections.ConfigDict(
-        {"margin": 1.0, "hard_fraction": 0.5, "hard_min_cells": 4.0})
+        {name: _loss_section(name) for name in losses.LOSSES})
     c.descriptor.eval_every = 500
     c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
 

@@ -2,14 +2,21 @@
 
 ``get_loss("contrastive", margin=1.0)`` returns the function with its hyper-parameters bound;
 the train step takes any function with the signature documented in ``losses.contrastive``,
-registered or not.
+registered or given by import path (``get_loss("mypkg.mylosses:my_loss")``). Each loss's
+default hyper-parameters are its keyword defaults (``loss_defaults``); the experiment config
+holds one section of overrides per loss (``descriptor.loss_kwargs.<name>``).
+
+Helpers a new correspondence loss usually needs are public in ``losses.contrastive``:
+``sample_points`` (descriptors at pixel points), ``far_cells`` / ``exclusion_radius`` (the
+whole-map negatives outside the true match's neighbourhood), ``nearest_cells``,
+``squared_distances``, ``safe_norm``, ``random_order`` / ``derangement`` and ``check_inputs``.
 """
 
 from __future__ import annotations
 
-import functools
-import inspect
-from typing import Callable
+from typing import Any, Callable
+
+from mvkp_jax import registry
 
 from mvkp_jax.losses.contrastive import (
     contrastive_loss,
@@ -30,22 +37,27 @@ LOSSES: dict[str, LossFn] = {
 
 
 def get_loss(name: str, **kwargs) -> LossFn:
-    """The correspondence loss ``name`` with keyword hyper-parameters (e.g. stride) bound.
+    """The correspondence loss ``name`` (registry name or ``module:callable``) with keyword
+    hyper-parameters bound.
 
     Raises:
-      ValueError: unknown name (the message lists the valid ones) or a keyword the loss does
-        not take (the message lists the ones it does).
+      ValueError: unknown name (the message lists the valid ones), an import path that does
+        not resolve, or a keyword the loss does not take (the message lists the ones it does).
     """
-    if name not in LOSSES:
-        raise ValueError(f"unknown loss {name!r}; valid: {sorted(LOSSES)}")
-    fn = LOSSES[name]
-    accepted = [p.name for p in inspect.signature(fn).parameters.values()
-                if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    unknown = sorted(set(kwargs) - set(accepted))
-    if unknown:
-        raise ValueError(f"loss {name!r} got unknown hyper-parameters {unknown}; "
-                         f"valid: {accepted}")
-    return functools.partial(fn, **kwargs)
+    fn = registry.resolve(name, LOSSES, "loss")
+    return registry.bind(fn, kwargs, kind="loss", name=name)
+
+
+def loss_defaults(name: str) -> dict[str, Any]:
+    """The keyword defaults of loss ``name`` except ``stride`` (set by the encoder)."""
+    fn = registry.resolve(name, LOSSES, "loss")
+    return {k: v for k, v in registry.keyword_defaults(fn).items() if k != "stride"}
+
+
+def loss_kwargs_from_config(descriptor_config) -> dict[str, Any]:
+    """The overrides in ``descriptor.loss_kwargs.<short name of descriptor.loss>`` (or none)."""
+    section = descriptor_config.loss_kwargs.get(registry.short_name(descriptor_config.loss))
+    return {} if section is None else {k: v for k, v in dict(section).items() if v is not None}
 
 
 __all__ = [
@@ -55,6 +67,8 @@ __all__ = [
     "contrastive_loss",
     "contrastive_paper_loss",
     "get_loss",
+    "loss_defaults",
+    "loss_kwargs_from_config",
     "get_pose_loss",
     "infonce_loss",
     "pose_loss",

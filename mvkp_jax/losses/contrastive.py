@@ -117,32 +117,66 @@ def nearest_cells(f1: jax.Array, desc2: jax.Array) -> jax.Array:
     return jnp.argmin(dist, axis=-1).astype(jnp.int32)
 
 
+# The authors mine hard negatives at least 4 cells from the true match on a 56-cell map
+# (224 px at stride 4): the radius is that fraction of the map, whatever its size.
+AUTHORS_HARD_MIN_FRACTION = 4.0 / 56.0
+
+
+def exclusion_radius(h: int, w: int, *, cells: float | None = None,
+                     fraction: float = AUTHORS_HARD_MIN_FRACTION) -> float:
+    """Radius in feature cells around a true match inside which no negative is taken.
+
+    ``cells`` fixes it; otherwise it is ``fraction`` of the map's longer side (the authors'
+    4 cells on 56 by default: 1.7 cells on a 24-cell map, 2 on a 28-cell map).
+    """
+    if cells is not None:
+        return float(cells)
+    return float(fraction) * max(h, w)
+
+
+def far_cells(points2: jax.Array, stride: float, h: int, w: int, radius: float) -> jax.Array:
+    """(B, P, h * w) bool: cell c lies more than ``radius`` cells from the match ``points2``.
+
+    The candidate set of every whole-map negative (hard negatives, InfoNCE's denominator).
+    ``points2`` (B, P, 2) are input pixels; cells are in ``cell_centres`` order.
+    """
+    offset = cell_centres(h, w)[None, None] - keypoints_to_grid(points2, stride)[..., None, :]
+    return (offset ** 2).sum(-1) > radius ** 2
+
+
 def _contrastive(desc1, desc2, points1, points2, valid, key, *, stride, margin,
-                 num_negatives, hard_fraction, hard_min_cells,
-                 form: Literal["code", "paper"]) -> tuple[jax.Array, Aux]:
+                 num_negatives, hard_fraction, hard_min_cells, hard_min_fraction,
+                 random_min_cells, form: Literal["code", "paper"]) -> tuple[jax.Array, Aux]:
     check_inputs(desc1, desc2, points1, points2, valid)
     if num_negatives < 1:
         raise ValueError(f"num_negatives must be >= 1; got {num_negatives}")
     if not 0.0 <= hard_fraction <= 1.0:
         raise ValueError(f"hard_fraction must lie in [0, 1]; got {hard_fraction}")
     b, h, w, d = desc2.shape
+    radius = exclusion_radius(h, w, cells=hard_min_cells, fraction=hard_min_fraction)
     f1 = sample_points(desc1, points1, stride)
     f2 = sample_points(desc2, points2, stride)
     pos_sq = ((f1 - f2) ** 2).sum(-1)
+    grid2 = keypoints_to_grid(points2, stride)
 
     order = random_order(key, valid)
-    # The first hard_fraction of the random order get a hard first negative if one exists.
+    # The first hard_fraction of the random order get a hard first negative if one exists
+    # (1.0, the authors' rule: every hard negative found replaces the random one).
     n_hard_max = jnp.floor(hard_fraction * valid.sum(-1, keepdims=True))
     nearest = nearest_cells(f1, desc2)
-    cells = cell_centres(h, w)
-    offset = cells[nearest] - keypoints_to_grid(points2, stride)
-    far_enough = (offset ** 2).sum(-1) > hard_min_cells ** 2
+    offset = cell_centres(h, w)[nearest] - grid2
+    far_enough = (offset ** 2).sum(-1) > radius ** 2
     use_hard = valid & (_rank_of(order) < n_hard_max) & far_enough
     hard_desc = jnp.take_along_axis(desc2.reshape(b, h * w, d), nearest[..., None], axis=1)
 
     neg_sum, n_neg, neg_dist_sum = 0.0, 0.0, 0.0
     for shift in range(1, num_negatives + 1):
         target, usable = derangement(order, valid, shift)
+        # A random mismatch whose location coincides with the true match (shared skeleton
+        # endpoints, crossing edges) is a positive in disguise: never use it.
+        if random_min_cells > 0:
+            gap = jnp.take_along_axis(grid2, target[..., None], axis=1) - grid2
+            usable = usable & ((gap ** 2).sum(-1) > random_min_cells ** 2)
         neg = jnp.take_along_axis(f2, target[..., None], axis=1)
         if shift == 1:
             neg = jnp.where(use_hard[..., None], hard_desc, neg)
@@ -170,52 +204,61 @@ def _contrastive(desc1, desc2, points1, points2, valid, key, *, stride, margin,
 
 def contrastive_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
                      points2: jax.Array, valid: jax.Array, key: jax.Array, *, stride: float,
-                     margin: float = 1.0, num_negatives: int = 1, hard_fraction: float = 0.5,
-                     hard_min_cells: float = 4.0) -> tuple[jax.Array, Aux]:
+                     margin: float = 1.0, num_negatives: int = 1, hard_fraction: float = 1.0,
+                     hard_min_cells: float | None = None,
+                     hard_min_fraction: float = AUTHORS_HARD_MIN_FRACTION,
+                     random_min_cells: float = 1.0) -> tuple[jax.Array, Aux]:
     """UCN correspondence contrastive loss, the authors' code form (module docstring: I/O).
 
     L = 1 / (2 N) * [sum_pos ||f - f'||^2 + sum_neg max(0, margin - ||f - f'||)^2], with N the
     number of positive plus negative pairs in the batch. Positives: every valid pair.
     Negatives: ``num_negatives`` per positive from random derangements of the valid points
-    (point i of image 1 against the match of point pi(i) in image 2); in the first set a
-    ``hard_fraction`` of the points (chosen at random) instead use the nearest descriptor in
-    the whole of ``desc2`` when that cell lies more than ``hard_min_cells`` cells from the true
-    match (otherwise the random negative stays).
+    (point i of image 1 against the match of point pi(i) in image 2), never one whose location
+    lies within ``random_min_cells`` of the true match (1 cell: the bilinear support, where
+    the "negative" shares its cells with the match; 0 disables the rule). In the first
+    set, a ``hard_fraction`` of the points (chosen at random; 1.0 = all, the authors' rule)
+    instead use the nearest descriptor in the whole of ``desc2`` when that cell lies outside
+    the exclusion radius around the true match (otherwise the random negative stays). The
+    radius is ``hard_min_cells`` cells if given, else ``hard_min_fraction`` of the map's
+    longer side (``exclusion_radius``: the authors' 4 cells on a 56-cell map).
+
+    The mining of sessions 1-2 (before the authors' rules were matched) is
+    ``hard_fraction=0.5, hard_min_cells=4.0, random_min_cells=0.0``.
 
     Example:
       >>> loss, aux = contrastive_loss(d1, d2, p1, p2, valid, jax.random.key(0), stride=4)
     """
     return _contrastive(desc1, desc2, points1, points2, valid, key, stride=stride,
                         margin=margin, num_negatives=num_negatives, hard_fraction=hard_fraction,
-                        hard_min_cells=hard_min_cells, form="code")
+                        hard_min_cells=hard_min_cells, hard_min_fraction=hard_min_fraction,
+                        random_min_cells=random_min_cells, form="code")
 
 
 def contrastive_paper_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
                            points2: jax.Array, valid: jax.Array, key: jax.Array, *,
                            stride: float, margin: float = 1.0, num_negatives: int = 1,
-                           hard_fraction: float = 0.5,
-                           hard_min_cells: float = 4.0) -> tuple[jax.Array, Aux]:
+                           hard_fraction: float = 1.0, hard_min_cells: float | None = None,
+                           hard_min_fraction: float = AUTHORS_HARD_MIN_FRACTION,
+                           random_min_cells: float = 1.0) -> tuple[jax.Array, Aux]:
     """``contrastive_loss`` with the paper's negative term max(0, margin - ||f - f'||^2)."""
     return _contrastive(desc1, desc2, points1, points2, valid, key, stride=stride,
                         margin=margin, num_negatives=num_negatives, hard_fraction=hard_fraction,
-                        hard_min_cells=hard_min_cells, form="paper")
-
-
-def _far_cells(points2: jax.Array, stride: float, h: int, w: int, radius: float) -> jax.Array:
-    """(B, P, h * w) bool: the cell lies more than ``radius`` cells from the true match."""
-    offset = cell_centres(h, w)[None, None] - keypoints_to_grid(points2, stride)[..., None, :]
-    return (offset ** 2).sum(-1) > radius ** 2
+                        hard_min_cells=hard_min_cells, hard_min_fraction=hard_min_fraction,
+                        random_min_cells=random_min_cells, form="paper")
 
 
 def triplet_hardest_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
                          points2: jax.Array, valid: jax.Array, key: jax.Array | None = None, *,
                          stride: float, margin: float = 0.5,
-                         hard_min_cells: float = 4.0) -> tuple[jax.Array, Aux]:
+                         hard_min_cells: float | None = None,
+                         hard_min_fraction: float = AUTHORS_HARD_MIN_FRACTION
+                         ) -> tuple[jax.Array, Aux]:
     """Triplet loss with the hardest negative in the whole other map (research variant).
 
     Per valid point: max(0, margin + ||f - f'|| - ||f - g*||), g* the descriptor of ``desc2``
-    nearest to f among the cells more than ``hard_min_cells`` from the true match; mean over
-    the valid points that have such a cell. ``key`` is unused (deterministic).
+    nearest to f among the cells outside ``exclusion_radius`` (``hard_min_cells``, else
+    ``hard_min_fraction`` of the map) of the true match; mean over the valid points that have
+    such a cell. ``key`` is unused (deterministic).
     """
     del key
     check_inputs(desc1, desc2, points1, points2, valid)
@@ -223,7 +266,8 @@ def triplet_hardest_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
     f1 = sample_points(desc1, points1, stride)
     f2 = sample_points(desc2, points2, stride)
     flat2 = desc2.reshape(b, h * w, d)
-    far = _far_cells(points2, stride, h, w, hard_min_cells)
+    radius = exclusion_radius(h, w, cells=hard_min_cells, fraction=hard_min_fraction)
+    far = far_cells(points2, stride, h, w, radius)
     dist = squared_distances(jax.lax.stop_gradient(f1), jax.lax.stop_gradient(flat2))
     hardest = jnp.argmin(jnp.where(far, dist, jnp.inf), axis=-1)
     neg = jnp.take_along_axis(flat2, hardest[..., None], axis=1)
@@ -258,7 +302,7 @@ def infonce_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array, points2
     f2 = sample_points(desc2, points2, stride)
     pos = (f1 * f2).sum(-1) / temperature
     cells = jnp.einsum("bpd,bcd->bpc", f1, desc2.reshape(b, h * w, d)) / temperature
-    cells = jnp.where(_far_cells(points2, stride, h, w, exclude_cells), cells, -jnp.inf)
+    cells = jnp.where(far_cells(points2, stride, h, w, exclude_cells), cells, -jnp.inf)
     per_point = jax.nn.logsumexp(jnp.concatenate([pos[..., None], cells], -1), -1) - pos
     n = jnp.maximum(valid.sum(), 1)
     loss = jnp.where(valid, per_point, 0.0).sum() / n

@@ -16,6 +16,7 @@ from typing import Callable, Mapping, Sequence
 import jax
 import jax.numpy as jnp
 
+from mvkp_jax import registry
 from mvkp_jax.decoding import HEADS, encode_angles
 from mvkp_jax.geometry import AngleBins, PoseBins
 
@@ -106,15 +107,16 @@ POSE_LOSSES: dict[str, PoseLossFn] = {
 
 
 def get_pose_loss(name: str, **kwargs) -> PoseLossFn:
-    """``(logits, angles, bins) -> (loss, aux)`` for a registered kind, ``kwargs`` (weights) bound.
+    """``(logits, angles, bins) -> (loss, aux)`` for a registered kind or a ``module:callable``
+    with that signature, ``kwargs`` (e.g. weights) bound.
 
     Raises:
       ValueError: unknown name (the message lists the valid ones) or keyword.
     """
-    if name not in POSE_LOSSES:
-        raise ValueError(f"unknown pose loss {name!r}; valid: {sorted(POSE_LOSSES)}")
-    unknown = set(kwargs) - {"weights"}
-    if unknown:
-        raise ValueError(f"pose loss {name!r} got unknown arguments {sorted(unknown)}; "
-                         "valid: ['weights']")
-    return functools.partial(pose_loss, kind=name, **kwargs)
+    fn = registry.resolve(name, POSE_LOSSES, "pose loss")
+    if isinstance(fn, functools.partial):  # registry kinds: check against pose_loss itself
+        if set(kwargs) - {"weights"}:
+            raise ValueError(f"pose loss {name!r} got unknown hyper-parameters "
+                             f"{sorted(set(kwargs) - {'weights'})}; valid: ['weights']")
+        return functools.partial(fn, **kwargs)
+    return registry.bind(fn, kwargs, kind="pose loss", name=name)

@@ -6,6 +6,8 @@ from typing import Any, Callable, Mapping
 
 import optax
 
+from mvkp_jax import registry
+
 OPTIMIZERS: dict[str, Callable[..., optax.GradientTransformation]] = {
     "adam": lambda lr, weight_decay=0.0, **kw: (
         optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(lr, **kw))
@@ -34,24 +36,23 @@ SCHEDULES: dict[str, Callable[..., optax.Schedule]] = {
 }
 
 
-def _pick(registry: Mapping[str, Any], name: str, kind: str):
-    if name not in registry:
-        raise ValueError(f"unknown {kind} {name!r}; valid names: {sorted(registry)}")
-    return registry[name]
-
-
 def make_optimizer(name: str, learning_rate: float, *, steps: int, schedule: str = "constant",
                    schedule_kwargs: Mapping[str, Any] | None = None,
                    clip_norm: float | None = None, **kwargs) -> optax.GradientTransformation:
     """Build ``name`` (see ``OPTIMIZERS``) with a ``schedule`` (see ``SCHEDULES``).
+
+    Either may also be an import path ``module:callable``: an optimiser factory
+    ``(learning_rate_or_schedule, **kwargs) -> optax.GradientTransformation`` or a schedule
+    factory ``(learning_rate, steps, **schedule_kwargs) -> optax.Schedule``.
 
     Example:
       >>> tx = make_optimizer("adam", 1e-3, steps=1000, schedule="cosine")
     """
     if not learning_rate > 0:
         raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
-    lr = _pick(SCHEDULES, schedule, "schedule")(learning_rate, steps, **dict(schedule_kwargs or {}))
-    tx = _pick(OPTIMIZERS, name, "optimizer")(lr, **kwargs)
+    make_schedule = registry.resolve(schedule, SCHEDULES, "schedule")
+    lr = make_schedule(learning_rate, steps, **dict(schedule_kwargs or {}))
+    tx = registry.resolve(name, OPTIMIZERS, "optimizer")(lr, **kwargs)
     if clip_norm:
         tx = optax.chain(optax.clip_by_global_norm(clip_norm), tx)
     return tx
