@@ -11,12 +11,12 @@ export PYOPENGL_PLATFORM ?= egl
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@py=$$(scripts/find_python.sh 3.12) || exit 1; \
 	  echo "creating $(VENV) with $$py"; \
 	  $$py -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,tensorboard]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,tensorboard]'
 	@touch $@
 
 # PyTorch is a test reference and benchmark peer only. This machine has a CPU wheel for
