@@ -6,7 +6,7 @@ import os
 # once, at import). A value the user set wins.
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from mvkp_jax.runtime import quiet_backend_probe  # noqa: E402  (no JAX import)
+from mvkp_jax.runtime import quiet_backend_probe  # (imports no JAX)
 
 quiet_backend_probe()  # JAX's INFO lines about absent 'tpu' / 'proxy' plugins, every run
 

@@ -16,7 +16,7 @@ MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "re
 
 def _docstring_lines(source: str) -> list[str]:
     """The module docstring's lines as written in the file (backslashes and all)."""
-    match = re.match(r'\s*r?"""(.*?)"""', source, re.S)
+    match = re.match(r'\s*r?"""(.*?)"""', source, re.DOTALL)
     assert match, "no module docstring"
     return [line.rstrip() for line in match.group(1).splitlines() if line.strip()]
 
@@ -28,13 +28,13 @@ def test_help_shows_the_docstring_and_every_flag(module):
         pytest.skip(f"{path.name} not present")
     source = path.read_text()
     out = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--help"], cwd=REPO,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, check=False)
     # absl's --help exits with status 1 after printing the usage to stdout.
     assert out.returncode in (0, 1) and "flags:" in out.stdout, out.stderr[-2000:]
     printed = [line.rstrip() for line in out.stdout.splitlines()]
     for line in _docstring_lines(source):
         assert line in printed, f"--help of {module} lost the docstring line {line!r}"
-    helps = dict(re.findall(r"^  --(?:\[no\])?(\w+):(.*)$", out.stdout, re.M))
+    helps = dict(re.findall(r"^  --(?:\[no\])?(\w+):(.*)$", out.stdout, re.MULTILINE))
     defined = re.findall(r"DEFINE_\w+\(\s*\"(\w+)\"", source)
     assert defined, f"{module} defines no flags?"
     for name in defined:
@@ -58,7 +58,7 @@ def test_backend_probe_lines_are_dropped_and_nothing_else():
 def test_an_absl_program_starts_without_backend_info_lines():
     code = ("from absl import app\nimport mvkp_jax, jax\n"
             "app.run(lambda argv: print(len(jax.devices())))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, check=False,
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert int(out.stdout.strip()) >= 1

@@ -68,9 +68,9 @@ def test_window_after_resume_starts_at_the_restored_step(tmp_path):
 
 def test_nan_inside_a_window_stops_with_its_step_and_is_never_saved(tmp_path):
     state, step_fn = _loop_parts(lambda b: b["v"] * b["scale"])
-    batches = lambda s: {"v": np.float32(1.0),  # noqa: E731
+    batches = lambda s: {"v": np.float32(1.0),
                          "scale": np.float32(np.inf if s == 4 else 1.0)}
-    # NaN at step 5, inside a logging window (8): found at the checkpoint step 6, unsaved.
+    # inf at step 5, inside a logging window (8): found at the checkpoint step 6, unsaved.
     with pytest.raises(NonFiniteLossError, match=r"loss is inf at step 5 .*last checkpoint "
                                                  r"is step 3\)"):
         _run(tmp_path, state, step_fn, num_steps=20, log_every=8, batch_fn=batches,

@@ -9,7 +9,8 @@ the loop can stop with the exact step without a per-step sync.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
