@@ -9,7 +9,9 @@ in ``.venv-torch``, timing itself on the same inputs), checks all three agree to
 derives the arithmetic floor = GEMM FLOPs / float32 GEMM rate measured in the same run. The
 machine is shared and noisy, so the whole measurement is repeated ``--rounds`` times and each
 implementation keeps its best median. It also records the softmax-temperature sweep that
-chose ``DEFAULT_TEMPERATURE``. Writes ``benchmarks/results/correspondence.json``.
+chose ``DEFAULT_TEMPERATURE``. Writes ``--output`` (default
+``runs/benchmarks/correspondence.json``; ``--record``: also the tracked
+``benchmarks/results/correspondence.json``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.harness import format_table, median_us, timed_once_us, write_results
+from benchmarks.harness import (
+    add_output_arguments,
+    check_outputs,
+    format_table,
+    median_us,
+    timed_once_us,
+    write_results,
+)
 from benchmarks.peers.correspondence_numpy import correspondence_maps_numpy
 from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
 from mvkp_jax import correspondence as corr
@@ -104,7 +113,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (< 60 s)")
     parser.add_argument("--rounds", type=int, default=None, help="repeat everything, keep best")
     parser.add_argument("--no-torch", action="store_true")
+    add_output_arguments(parser, "correspondence")
     args = parser.parse_args()
+    try:
+        check_outputs("correspondence", args.output, args.record)
+    except ValueError as err:
+        parser.error(str(err))
     rounds = args.rounds or (1 if args.quick else 3)
     timing = dict(warmup=3, repeat=15) if args.quick else dict(warmup=5, repeat=60)
     # The cores this process may run on (``taskset`` narrows them); torch gets as many threads.
@@ -164,13 +178,15 @@ def main() -> None:
           f"{rounds} round(s), m={M_VIEWS} N={N_KEYPOINTS} T={temperature}")
     sweep = temperature_sweep()
     print(format_table(sweep))
-    path = write_results("correspondence", rows, extra={
+    extra = {
         "gemm_gflops": rate / 1e9, "threads": threads, "rounds": rounds,
         "m": M_VIEWS, "N": N_KEYPOINTS, "temperature": temperature,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "reference_path_us": {r["case"]: best[i, "jax_reference"] for i, r in enumerate(rows)},
-        "temperature_sweep": sweep})
-    print(f"wrote {path}")
+        "temperature_sweep": sweep}
+    for path in write_results("correspondence", rows, extra=extra, output=args.output,
+                              record=args.record):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

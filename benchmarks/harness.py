@@ -1,12 +1,14 @@
 """Timing, machine description and result files shared by every benchmark.
 
-Benchmarks are not tests: they print a table and write ``benchmarks/results/<name>.json`` as
-``{"machine": {...}, "rows": [{"case": ..., "<impl>_us": ..., ...}]}``. Quote ratios, not
-absolute times: these machines are noisy.
+Benchmarks are not tests: they print a table and write ``--output`` (default
+``runs/benchmarks/<name>.json``) as ``{"benchmark": <name>, "machine": {...}, "rows": [{"case":
+..., "<impl>_us": ..., ...}]}``. The tracked ``benchmarks/results/<name>.json`` changes only
+with ``--record``. Quote ratios, not absolute times: these machines are noisy.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -16,6 +18,57 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
+OUTPUT_DIR = Path("runs") / "benchmarks"  # relative to the working directory, like workdirs
+
+
+class OutputError(ValueError):
+    """An ``--output`` path that the benchmark will not write."""
+
+
+def default_output(name: str) -> Path:
+    return OUTPUT_DIR / f"{name}.json"
+
+
+def add_output_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    """``--output`` and ``--record`` for an argparse benchmark."""
+    parser.add_argument("--output", type=Path, default=default_output(name),
+                        help=f"result JSON (default: {default_output(name)})")
+    parser.add_argument("--record", action="store_true",
+                        help=f"also write the tracked benchmarks/results/{name}.json")
+
+
+def output_paths(name: str, output: str | os.PathLike, record: bool, *,
+                 suffix: str = ".json", results_dir: Path = RESULTS_DIR) -> list[Path]:
+    """Where a result goes: ``output`` (for a plot: beside it, with ``suffix``), and the
+    tracked ``<results_dir>/<name><suffix>`` too when ``record``."""
+    output = Path(output)
+    if output.is_dir():
+        raise OutputError(f"--output {output} is a directory; give a file name")
+    paths = [output if suffix == ".json" else output.with_suffix(suffix)]
+    if record:
+        paths.append(results_dir / f"{name}{suffix}")
+    return paths
+
+
+def _check_replaceable(path: Path, name: str) -> None:
+    """Only a missing file or an earlier result of this benchmark may be written over."""
+    if path.is_dir():
+        raise OutputError(f"{path} is a directory; give a file name")
+    if not path.exists():
+        return
+    if path.suffix != ".json":  # a plot: ours if it lies beside an earlier result of ours
+        if not path.with_suffix(".json").exists():
+            raise OutputError(f"{path} exists and is not beside a {name} result: not "
+                              "overwritten (choose another --output)")
+        return _check_replaceable(path.with_suffix(".json"), name)
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        previous = None
+    if not (isinstance(previous, dict) and previous.get("benchmark", name) == name
+            and {"machine", "rows"} <= previous.keys()):
+        raise OutputError(f"{path} exists and is not a {name} benchmark result: not "
+                          "overwritten (choose another --output)")
 
 
 def machine_info() -> dict[str, Any]:
@@ -69,18 +122,31 @@ def timed_once_us(fn: Callable[[], Any]) -> float:
     return (time.perf_counter() - t0) * 1e6
 
 
+def check_outputs(name: str, output: str | os.PathLike, record: bool,
+                  suffixes: tuple[str, ...] = (".json",)) -> None:
+    """Fail before any timing if a result could not be written (call it first thing)."""
+    for suffix in suffixes:
+        for path in output_paths(name, output, record, suffix=suffix):
+            _check_replaceable(path, name)
+
+
 def write_results(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None = None,
-                  results_dir: Path = RESULTS_DIR) -> Path:
-    """Write ``<results_dir>/<name>.json`` and return its path."""
-    results_dir.mkdir(parents=True, exist_ok=True)
-    payload: dict[str, Any] = {"machine": machine_info(), "rows": rows}
+                  *, output: str | os.PathLike | None = None, record: bool = False,
+                  results_dir: Path = RESULTS_DIR) -> list[Path]:
+    """Write the result JSON to ``output`` (default ``runs/benchmarks/<name>.json``) and, with
+    ``record``, to ``<results_dir>/<name>.json``; each atomically. Returns the paths."""
+    payload: dict[str, Any] = {"benchmark": name, "machine": machine_info(), "rows": rows}
     if extra:
         payload.update(extra)
-    path = results_dir / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-    return path
+    paths = output_paths(name, output or default_output(name), record, results_dir=results_dir)
+    for path in paths:
+        _check_replaceable(path, name)
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+        os.replace(tmp, path)
+    return paths
 
 
 def format_table(rows: Iterable[dict[str, Any]]) -> str:

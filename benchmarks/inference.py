@@ -14,7 +14,8 @@ The estimator is built without training (random init, CPU preset widths) from
 
 Cases: batch 1 and 8 at m = 3, 96 px; m = 1..7 (batch 1, 96 px); input 96..224 px (batch 1,
 m = 3). Rows {case, cached_us, uncached_us, speedup, per_image_ms, images_per_s, ...}.
-Writes ``benchmarks/results/inference.json`` and ``inference.png``.
+Writes ``--output`` (default ``runs/benchmarks/inference.json``) and the plot beside it
+(``.png``); ``--record``: also the tracked ``benchmarks/results/inference.json`` and ``.png``.
 """
 
 from __future__ import annotations
@@ -31,7 +32,14 @@ import ml_collections
 import numpy as np
 from flax import nnx
 
-from benchmarks.harness import RESULTS_DIR, format_table, median_us, write_results
+from benchmarks.harness import (
+    add_output_arguments,
+    check_outputs,
+    format_table,
+    median_us,
+    output_paths,
+    write_results,
+)
 from experiments.configs import default as default_config
 from mvkp_jax import runtime
 from mvkp_jax.data.clean_renders import render_template_views
@@ -153,8 +161,10 @@ def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     fig.suptitle("PoseEstimator logits path, CPU preset (untrained)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110)
     plt.close(fig)
+    os.replace(tmp, path)
     return path
 
 
@@ -164,7 +174,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="batch 1 and 8 at m = 3, 96 px only (< 90 s)")
     parser.add_argument("--no-project-uncached", action="store_true",
                         help="skip PoseEstimator.logits_uncached (it re-traces every call)")
+    add_output_arguments(parser, "inference")
     args = parser.parse_args(argv)
+    try:
+        check_outputs("inference", args.output, args.record, suffixes=(".json", ".png"))
+    except ValueError as err:
+        parser.error(str(err))
     args.timing = {"warmup": 2, "repeat": 10} if args.quick else {"warmup": 3, "repeat": 30}
     return args
 
@@ -190,12 +205,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"m=3 batch 1: cached {ref['per_image_ms']:.1f} ms/image (target <= 50), "
           f"{ref['speedup']:.2f}x faster than recomputing (target >= 3); the authors' PyTorch "
           f"pose network alone: {AUTHORS_POSE_NET_MS:.0f} ms")
-    path = write_results("inference", rows, extra={
+    paths = write_results("inference", rows, extra={
         "timing": args.timing, "targets": targets, "threads": len(os.sched_getaffinity(0)),
-        "load_average": os.getloadavg()})
+        "load_average": os.getloadavg()}, output=args.output, record=args.record)
     if not args.quick:
-        print(f"wrote {plot(rows, RESULTS_DIR / 'inference.png')}")
-    print(f"wrote {path}")
+        paths += [plot(rows, png) for png in
+                  output_paths("inference", args.output, args.record, suffix=".png")]
+    for path in paths:
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

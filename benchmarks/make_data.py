@@ -16,12 +16,14 @@ from pathlib import Path
 
 from absl import app, flags
 
-from benchmarks.harness import format_table, write_results
+from benchmarks.harness import check_outputs, default_output, format_table, write_results
 from mvkp_jax.data import synthetic
 
 QUICK = flags.DEFINE_bool("quick", False, "300 images instead of 5,000")
 CATEGORY = flags.DEFINE_string("category", "chair", "class to generate")
 SIZE = flags.DEFINE_integer("size", 224, "image size in pixels")
+OUTPUT = flags.DEFINE_string("output", str(default_output("make_data")), "result JSON")
+RECORD = flags.DEFINE_bool("record", False, "also write the tracked benchmarks/results/make_data.json")
 
 
 def time_generation(category: str, num_images: int, size: int) -> dict:
@@ -43,13 +45,18 @@ def time_generation(category: str, num_images: int, size: int) -> dict:
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    try:
+        check_outputs("make_data", OUTPUT.value, RECORD.value)
+    except ValueError as err:
+        raise app.UsageError(str(err)) from err
     n = 300 if QUICK.value else 5000
     rows = [time_generation(CATEGORY.value, n, SIZE.value)]
     print(format_table(rows))
-    path = write_results("make_data", rows, extra={"quick": QUICK.value,
-                                                   "views_per_instance":
-                                                   synthetic.SceneConfig.views_per_instance})
-    print(f"wrote {path}")
+    extra = {"quick": QUICK.value,
+             "views_per_instance": synthetic.SceneConfig.views_per_instance}
+    for path in write_results("make_data", rows, extra=extra, output=OUTPUT.value,
+                              record=RECORD.value):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

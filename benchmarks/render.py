@@ -8,7 +8,8 @@ exact single-sample depth (the default) against pyrender's 4x MSAA, the mesh con
 every call (no cache) against the cached conversion, and ``render_view`` (render + alpha-box
 crop + sparse/dense keypoint projection and depth visibility), also on the project's
 procedural chair and sofa templates (``shapes``: 10^2-10^3 faces, the meshes actually rendered). Writes
-``benchmarks/results/render.json``. Target: >= 200 colour + depth renders/s.
+``--output`` (default ``runs/benchmarks/render.json``; ``--record``: also the tracked
+``benchmarks/results/render.json``). Target: >= 200 colour + depth renders/s.
 """
 
 from __future__ import annotations
@@ -20,13 +21,21 @@ import pyrender
 import trimesh
 from absl import app, flags
 
-from benchmarks.harness import format_table, median_us, write_results
+from benchmarks.harness import (
+    check_outputs,
+    default_output,
+    format_table,
+    median_us,
+    write_results,
+)
 from mvkp_jax import keypoints, render, shapes
 
 FLAGS = flags.DEFINE_bool("quick", False, "fewer repeats (< 30 s)")
 ROUNDS = flags.DEFINE_integer("rounds", None, "interleaved rounds, best median kept "
                               "(default 1 with --quick, else 5)")
 SIZE = flags.DEFINE_integer("size", 224, "square image size in pixels")
+OUTPUT = flags.DEFINE_string("output", str(default_output("render")), "result JSON")
+RECORD = flags.DEFINE_bool("record", False, "also write the tracked benchmarks/results/render.json")
 
 
 def chair_mesh(subdivisions: int = 4) -> tuple[trimesh.Trimesh, np.ndarray]:
@@ -51,6 +60,10 @@ def chair_mesh(subdivisions: int = 4) -> tuple[trimesh.Trimesh, np.ndarray]:
 
 def main(argv: list[str]) -> None:
     del argv
+    try:
+        check_outputs("render", OUTPUT.value, RECORD.value)
+    except ValueError as err:
+        raise app.UsageError(str(err)) from err
     timing = dict(warmup=3, repeat=30) if FLAGS.value else dict(warmup=5, repeat=60)
     rounds = ROUNDS.value or (1 if FLAGS.value else 5)
     size = SIZE.value
@@ -92,9 +105,10 @@ def main(argv: list[str]) -> None:
             for name, mesh, _ in cases]
     print(format_table(rows))
     print(f"load average (2 cores shared with others) per round: {loads}")
-    path = write_results("render", rows, extra={"size": size, "rounds": rounds,
-                                                "load_average": loads})
-    print(f"wrote {path}")
+    for path in write_results("render", rows, extra={"size": size, "rounds": rounds,
+                                                     "load_average": loads},
+                              output=OUTPUT.value, record=RECORD.value):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,8 @@ checked equal), same batch, ``torch.set_num_threads(cores)``. Both also time the
 loss alone and forward + backward (no optimiser), which gives the time split. The machine
 is shared and noisy: everything is repeated ``--rounds`` times, keeping each best median.
 ``--xla-sweep`` re-runs the JAX side in child processes under candidate ``XLA_FLAGS``.
-Writes ``benchmarks/results/train_step.json``.
+Writes ``--output`` (default ``runs/benchmarks/train_step.json``; ``--record``: also the
+tracked ``benchmarks/results/train_step.json``).
 """
 
 from __future__ import annotations
@@ -41,7 +42,14 @@ import ml_collections
 import numpy as np
 from flax import nnx
 
-from benchmarks.harness import format_table, median_us, timed_once_us, write_results
+from benchmarks.harness import (
+    add_output_arguments,
+    check_outputs,
+    format_table,
+    median_us,
+    timed_once_us,
+    write_results,
+)
 from benchmarks.peers.subprocess_peer import REPO_ROOT, run_torch_script, torch_python
 from experiments.configs import default as default_config
 from experiments.configs import paper as paper_config
@@ -318,7 +326,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="also time the JAX step under each of XLA_SWEEP's XLA_FLAGS")
     parser.add_argument("--child", action="store_true",
                         help="(internal) time JAX only, print one JSON line, write nothing")
+    add_output_arguments(parser, "train_step")
     args = parser.parse_args(argv)
+    if not args.child:
+        try:
+            check_outputs("train_step", args.output, args.record)
+        except ValueError as err:
+            parser.error(str(err))
     names = args.cases.split(",") if args.cases else list(QUICK_CASES if args.quick else CASES)
     unknown = sorted(set(names) - set(CASES))
     if unknown:
@@ -411,8 +425,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(format_table(sweep))
         extra["xla_sweep"] = sweep
     print(f"param counts: {counts}")
-    path = write_results("train_step", rows, extra=extra)
-    print(f"wrote {path}")
+    for path in write_results("train_step", rows, extra=extra, output=args.output,
+                              record=args.record):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
