@@ -20,17 +20,31 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $@
 
 # PyTorch is a test reference and benchmark peer only. This machine has a CPU wheel for
-# Python 3.11, so it lives in its own environment, driven as a subprocess.
+# Python 3.11, so it lives in its own environment, driven as a subprocess. Without it the torch
+# parity tests skip (listed by -rs), except under CI=true or REQUIRE_TORCH=1, where a torch
+# environment that cannot be built fails this target (and tests/conftest.py fails the session).
+TORCH_REQUIRED := $(if $(filter 1 true yes on TRUE True,$(CI) $(REQUIRE_TORCH)),1,)
+
 torch-env: $(TORCH_STAMP)
 
 $(TORCH_STAMP):
-	@py=$$(scripts/find_python.sh 3.11 exact) || { echo "no Python 3.11: torch peer skipped"; exit 0; }; \
-	  $$py -m venv $(TORCH_VENV) && \
-	  $(TORCH_VENV)/bin/python -m pip install -q torch==2.13.0 numpy && touch $@ \
-	  || echo "torch environment could not be built: torch parity tests will be skipped"
+	@fail() { echo "torch-env: $$1" >&2; \
+	  if [ -n "$(TORCH_REQUIRED)" ]; then \
+	    echo "torch-env: required here (CI=$(CI), REQUIRE_TORCH=$(REQUIRE_TORCH)): failing" >&2; \
+	    exit 1; fi; \
+	  echo "torch-env: the torch parity tests and benchmark peers will be SKIPPED" >&2; exit 0; }; \
+	py=$$(scripts/find_python.sh 3.11 exact) \
+	  || fail "no Python 3.11 found on PATH or in pyenv (install one, e.g. 'pyenv install 3.11')"; \
+	echo "creating $(TORCH_VENV) with $$py"; \
+	$$py -m venv $(TORCH_VENV) || fail "'$$py -m venv $(TORCH_VENV)' failed (python3.11-venv missing?)"; \
+	$(TORCH_VENV)/bin/python -m pip install -q torch==2.13.0 numpy \
+	  || fail "pip could not install torch==2.13.0 into $(TORCH_VENV) (no network, or no CPU wheel for this platform)"; \
+	$(TORCH_VENV)/bin/python -c "import numpy, torch" \
+	  || fail "$(TORCH_VENV) was built but 'import numpy, torch' fails"; \
+	touch $@
 
 test: venv torch-env
-	$(PY) -m pytest -n 2 --dist loadfile tests
+	$(PY) -m pytest -n 2 --dist loadfile -rfEs tests
 
 demo: venv
 	$(PY) -m experiments.demo --workdir=runs/demo

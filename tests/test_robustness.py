@@ -6,10 +6,13 @@ loop naming the step in ``test_train.py::test_nan_loss_stops_with_the_step``.
 """
 
 import collections
+import errno
 import os
+import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import jax
@@ -38,34 +41,37 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu"}
 # ----------------------------------------------------------------------------- workdir
 
 
-def _make_immutable(path: Path) -> bool:
-    """Make ``path`` unwritable for this user (root ignores mode bits: use chattr +i)."""
-    if os.geteuid() != 0:
-        path.chmod(0o555)
-        return True
-    return shutil.which("chattr") is not None and subprocess.run(
-        ["chattr", "+i", str(path)], capture_output=True, check=False).returncode == 0
+def _assert_fails_before_training(workdir: Path) -> None:
+    with pytest.raises(OSError, match=f"workdir {re.escape(str(workdir))} is not writable"):
+        pipeline.check_workdir(workdir)
+    with pytest.raises(OSError, match="is not writable"):
+        pipeline.train_and_evaluate(smoke.get_config(), workdir)
 
 
-def _make_mutable(path: Path) -> None:
-    if os.geteuid() == 0:
-        subprocess.run(["chattr", "-i", str(path)], capture_output=True, check=False)
-    path.chmod(0o755)
+def test_workdir_that_cannot_be_created_fails_before_training(tmp_path):
+    # Nobody, root included, can create a directory under a regular file.
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    _assert_fails_before_training(blocker / "run")
+    assert list(tmp_path.iterdir()) == [blocker] and blocker.read_text() == "x"
 
 
-def test_read_only_workdir_fails_before_training(tmp_path):
+def test_read_only_workdir_fails_before_training(tmp_path, monkeypatch):
+    # An existing workdir that refuses new files, as on a read-only mount. Root ignores mode
+    # bits, so the refusal (EROFS) is simulated where the workdir is probed: any file created
+    # in it through tempfile.
     workdir = tmp_path / "ro"
     workdir.mkdir()
-    if not _make_immutable(workdir):
-        pytest.skip("cannot make a directory read-only here (root without chattr)")
-    try:
-        with pytest.raises(OSError, match=f"workdir {workdir} is not writable"):
-            pipeline.check_workdir(workdir)
-        with pytest.raises(OSError, match="not writable"):
-            pipeline.train_and_evaluate(smoke.get_config(), workdir)
-        assert list(workdir.iterdir()) == []
-    finally:
-        _make_mutable(workdir)
+    real = tempfile.NamedTemporaryFile
+
+    def refuse_in_workdir(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir).resolve() == workdir.resolve():
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(dir))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", refuse_in_workdir)
+    _assert_fails_before_training(workdir)
+    assert list(workdir.iterdir()) == []
 
 
 def test_workdir_under_a_file_is_not_writable(tmp_path):

@@ -143,8 +143,8 @@ def _launch_two_processes(workdir: Path, num_steps: int) -> list[str]:
                 p.kill()
                 p.wait()
     text = [log.read_text() for log in logs]
-    if any(codes) and any("UNIMPLEMENTED" in t or "not supported" in t for t in text):
-        pytest.skip(f"multi-process JAX is unavailable on CPU here: {text[0][-500:]}")
+    # No skip: the JAX this project requires (>= 0.11) runs multi-process CPU collectives, so
+    # any failure here is a real failure of the only multi-host resume test.
     assert codes == [0, 0], "\n".join(t[-2000:] for t in text)
     for pid, t in enumerate(text):
         assert f"process {pid}/2: 2 devices, per-device batch 4" in t
@@ -152,8 +152,6 @@ def _launch_two_processes(workdir: Path, num_steps: int) -> list[str]:
 
 
 def test_two_process_run_writes_one_checkpoint_and_resumes(tmp_path):
-    if not hasattr(jax, "distributed") or not hasattr(jax.distributed, "initialize"):
-        pytest.skip("jax.distributed is not available in this JAX version")
     run, first = tmp_path / "run", 3
 
     def checkpoints():
