@@ -1,4 +1,7 @@
-"""Tests for mvkp_jax.correspondence against NumPy references and hand-built cases."""
+"""Tests for mvkp_jax.correspondence against NumPy references and hand-built cases.
+
+Each test seeds its own generator, so its inputs do not depend on test order or ``-k``.
+"""
 
 import chex
 import jax
@@ -7,8 +10,6 @@ import numpy as np
 import pytest
 
 from mvkp_jax import correspondence as corr
-
-RNG = np.random.default_rng(0)
 
 
 def unit(x: np.ndarray) -> np.ndarray:
@@ -59,15 +60,17 @@ def numpy_bilinear(desc_map, xy, stride):
 
 
 def test_bilinear_matches_numpy_on_random_points():
-    dmap = unit(RNG.standard_normal((7, 9, 8)))
-    xy = RNG.uniform(-3, 40, size=(25, 2)).astype(np.float32)   # includes out-of-grid points
+    rng = np.random.default_rng(10)
+    dmap = unit(rng.standard_normal((7, 9, 8)))
+    xy = rng.uniform(-3, 40, size=(25, 2)).astype(np.float32)   # includes out-of-grid points
     got = jax.jit(corr.sample_descriptors, static_argnums=2)(dmap, xy, 4)
     np.testing.assert_allclose(got, numpy_bilinear(dmap, xy, 4), atol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-6)
 
 
 def test_bilinear_at_cell_centres_is_exact():
-    dmap = unit(RNG.standard_normal((5, 6, 8)))
+    rng = np.random.default_rng(11)
+    dmap = unit(rng.standard_normal((5, 6, 8)))
     i, j = np.meshgrid(np.arange(5), np.arange(6), indexing="ij")
     # Cell (i, j) of a stride-4 map is centred at pixel coordinates (4 j + 0.5, 4 i + 0.5).
     xy = np.stack([4 * j.ravel() + 0.5, 4 * i.ravel() + 0.5], -1)
@@ -79,7 +82,8 @@ def test_bilinear_at_cell_centres_is_exact():
 
 
 def test_nearest_uses_containing_cell():
-    dmap = unit(RNG.standard_normal((4, 4, 8)))
+    rng = np.random.default_rng(12)
+    dmap = unit(rng.standard_normal((4, 4, 8)))
     xy = np.array([[0.2, 0.2], [7.9, 4.0], [8.0, 15.99], [100.0, -5.0]], np.float32)
     got = corr.sample_descriptors(dmap, xy, 4, mode="nearest")
     expect = dmap[[0, 1, 3, 0], [0, 1, 2, 3]]
@@ -87,8 +91,9 @@ def test_nearest_uses_containing_cell():
 
 
 def test_template_descriptors_vmap_equals_loop():
-    maps = unit(RNG.standard_normal((3, 6, 6, 8)))
-    kps = RNG.uniform(0, 24, size=(3, 5, 2)).astype(np.float32)
+    rng = np.random.default_rng(13)
+    maps = unit(rng.standard_normal((3, 6, 6, 8)))
+    kps = rng.uniform(0, 24, size=(3, 5, 2)).astype(np.float32)
     got = corr.template_keypoint_descriptors(maps, kps, 4)
     assert got.shape == (3, 5, 8)
     for v in range(3):
@@ -102,8 +107,9 @@ def test_template_descriptors_vmap_equals_loop():
 @pytest.mark.parametrize("variant,temperature", [("softmax", 0.1), ("softmax", 0.01),
                                                  ("authors", 0.1)])
 def test_fast_equals_reference_loop_and_numpy(variant, temperature):
+    rng = np.random.default_rng(14)
     q, kd = random_inputs()
-    mask = RNG.random((3, 4)) > 0.3
+    mask = rng.random((3, 4)) > 0.3
     fast = jax.jit(corr.correspondence_maps, static_argnames=("variant", "temperature"))
     ref = jax.jit(corr.correspondence_maps_reference,
                   static_argnames=("variant", "temperature"))
@@ -237,7 +243,8 @@ def test_check_finite_names_argument():
 
 
 def test_grid_round_trip_and_zero_descriptor_gradient():
-    xy = RNG.uniform(0, 64, size=(10, 2)).astype(np.float32)
+    rng = np.random.default_rng(15)
+    xy = rng.uniform(0, 64, size=(10, 2)).astype(np.float32)
     np.testing.assert_allclose(corr.grid_to_keypoints(corr.keypoints_to_grid(xy, 4), 4), xy,
                                atol=1e-5)
     # Cell 0 is centred on pixel index 0, i.e. coordinate 0.5 (the encoder's receptive field).

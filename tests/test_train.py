@@ -1,10 +1,8 @@
 """Training machinery: optimisers by name, the pure step, the loop, checkpoints, resume."""
 
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -24,6 +22,7 @@ from mvkp_jax.train.writer import MetricWriter, read_metrics
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "tests" / "scripts" / "tiny_training.py"
 sys.path.insert(0, str(SCRIPT.parent))
+import kill_point
 import tiny_training  # noqa: E402
 
 
@@ -122,34 +121,31 @@ def _final_leaves(workdir: Path) -> list[np.ndarray]:
 
 
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
-    steps = 12
+    steps, pause_at = 12, 8
     tiny_training.train(tmp_path / "straight", steps)
     expected = _final_leaves(tmp_path / "straight")
 
-    killed = tmp_path / "killed"
+    killed, cue, log = tmp_path / "killed", tmp_path / "cue", tmp_path / "child.log"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, str(SCRIPT), str(killed), str(steps), "0.4"],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    latest = lambda: Checkpointer(killed, "tiny").latest_step() or 0  # noqa: E731 (re-reads)
-    deadline = time.time() + 240
-    while time.time() < deadline and latest() < 6:
-        assert proc.poll() is None, "the run ended before it could be killed"
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    last = latest()
-    assert 6 <= last < steps, f"killed too late (step {last})"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, str(SCRIPT), str(killed), str(steps),
+                                 str(pause_at), str(cue)],
+                                env=env, stdout=out, stderr=subprocess.STDOUT)
+    # Killed at a fixed point: steps 7 and 8 are done but only step 6 is committed.
+    kill_point.wait_then_kill(proc, cue, timeout=300, log=log)
+    assert Checkpointer(killed, "tiny").latest_step() == 6
     assert not (killed / "final.npz").exists()
 
     resumed = subprocess.run([sys.executable, str(SCRIPT), str(killed), str(steps)], env=env,
-                             capture_output=True, text=True, timeout=300)
+                             check=False, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     got = _final_leaves(killed)
     assert len(got) == len(expected)
     for a, b in zip(got, expected):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    # Steps 7 and 8 were logged before the kill and again by the resumed run, from step 6.
     steps_logged = [r["step"] for r in read_metrics(killed, "tiny") if "loss" in r]
-    assert steps_logged[-1] == steps
+    assert steps_logged == list(range(1, pause_at + 1)) + list(range(7, steps + 1))
 
 
 def test_incomplete_and_corrupt_checkpoints(tmp_path):

@@ -1,12 +1,13 @@
 """A tiny but real training run (the project's loop, step and checkpointer) for resume tests.
 
-  python tests/scripts/tiny_training.py WORKDIR NUM_STEPS [SLEEP_PER_STEP]
+  python tests/scripts/tiny_training.py WORKDIR NUM_STEPS [PAUSE_AT CUE_FILE]
 
-Writes WORKDIR/final.npz with the final parameters when it finishes.
+Writes WORKDIR/final.npz with the final parameters when it finishes. With PAUSE_AT, the run
+stops when it asks for the batch of step PAUSE_AT (steps 1..PAUSE_AT done, checkpoints every
+3 steps committed), writes CUE_FILE and waits to be killed (``kill_point``).
 """
 
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -19,6 +20,9 @@ from mvkp_jax.train.loop import LoopConfig, run_loop
 from mvkp_jax.train.optim import make_optimizer
 from mvkp_jax.train.state import create_train_state, make_train_step
 from mvkp_jax.train.writer import MetricWriter
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import kill_point
 
 
 class TinyNet(nnx.Module):
@@ -44,17 +48,19 @@ def batch_fn(step):
     return {"x": x, "y": (x @ np.array([1.0, -2.0, 0.5, 3.0], np.float32))}
 
 
-def train(workdir: Path, num_steps: int, sleep: float = 0.0):
+def train(workdir: Path, num_steps: int, *, pause_at: int | None = None,
+          cue: Path | None = None):
     model = TinyNet(nnx.Rngs(0))
     tx = make_optimizer("adam", 1e-2, steps=num_steps, schedule="cosine")
     graphdef, state = create_train_state(model, tx, jax.random.key(42))
     step_fn = make_train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
 
-    def slow_batch(step):
-        time.sleep(sleep)
+    def batches(step):
+        if step == pause_at:
+            kill_point.pause_here(cue, f"asked for the batch of step {step}")
         return batch_fn(step)
 
-    state = run_loop(stage="tiny", state=state, train_step=step_fn, batch_fn=slow_batch,
+    state = run_loop(stage="tiny", state=state, train_step=step_fn, batch_fn=batches,
                      loop=LoopConfig(num_steps=num_steps, log_every=1, checkpoint_every=3,
                                      progress=False),
                      checkpointer=Checkpointer(workdir, "tiny", keep=2),
@@ -65,4 +71,5 @@ def train(workdir: Path, num_steps: int, sleep: float = 0.0):
 
 
 if __name__ == "__main__":
-    train(Path(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]) if len(sys.argv) > 3 else 0.0)
+    pause = {"pause_at": int(sys.argv[3]), "cue": Path(sys.argv[4])} if len(sys.argv) > 3 else {}
+    train(Path(sys.argv[1]), int(sys.argv[2]), **pause)
