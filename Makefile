@@ -43,7 +43,9 @@ $(TORCH_STAMP):
 	  || fail "$(TORCH_VENV) was built but 'import numpy, torch' fails"; \
 	touch $@
 
+# Under CI=true the HTML report must be browser-tested (tests/test_html_report.py): get Debian's chromium if missing.
 test: venv torch-env
+	@if [ -n "$(filter 1 true yes on TRUE True,$(CI))" ] && ! command -v chromium >/dev/null; then apt-get update -qq && apt-get install -y -qq chromium; fi
 	$(PY) -m pytest -n 2 --dist loadfile -rfEs tests
 
 demo: venv

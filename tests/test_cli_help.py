@@ -23,10 +23,7 @@ def _docstring_lines(source: str) -> list[str]:
 
 @pytest.mark.parametrize("module", MODULES)
 def test_help_shows_the_docstring_and_every_flag(module):
-    path = REPO / "experiments" / f"{module}.py"
-    if not path.exists():
-        pytest.skip(f"{path.name} not present")
-    source = path.read_text()
+    source = (REPO / "experiments" / f"{module}.py").read_text()
     out = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--help"], cwd=REPO,
                          capture_output=True, text=True, timeout=120, check=False)
     # absl's --help exits with status 1 after printing the usage to stdout.
