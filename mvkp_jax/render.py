@@ -179,6 +179,7 @@ class Renderer:
         lights: list[Light] | None = None,
         bg_color: ArrayLike = (0.0, 0.0, 0.0),
         ambient: float = 0.3,
+        flat: bool = False,
     ) -> RenderOutput:
         """Render ``mesh`` (ShapeNet frame) from a viewpoint in degrees.
 
@@ -190,6 +191,7 @@ class Renderer:
           lights: (light, 4x4 pose) pairs replacing the default camera key light.
           bg_color: background RGB in [0, 1].
           ambient: ambient light intensity (grey).
+          flat: unlit: every pixel is its vertex colour exactly (``part_id_mesh``).
         Returns:
           RenderOutput with colour, depth (camera z distance, 0 = background), mask.
         """
@@ -202,7 +204,8 @@ class Renderer:
         self._set_lights(lights, pose)
         self._scene.bg_color = np.append(np.asarray(bg_color, dtype=np.float64), 1.0)
         self._scene.ambient_light = np.full(3, float(ambient))
-        color, depth = self._gl.render(self._scene)
+        flags = pyrender.RenderFlags.FLAT if flat else pyrender.RenderFlags.NONE
+        color, depth = self._gl.render(self._scene, flags=flags)
         return RenderOutput(np.ascontiguousarray(color[..., :3]), depth, depth > 0)
 
     def close(self) -> None:
@@ -230,6 +233,61 @@ class Renderer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def material_mesh(parts: list[trimesh.Trimesh], colors: ArrayLike, metallic: ArrayLike,
+                  roughness: ArrayLike, smooth: bool = True) -> pyrender.Mesh:
+    """One pyrender mesh of ``parts``, part i in RGB ``colors[i]`` (P, 3) with its own gloss
+    (``metallic[i]``, ``roughness[i]``: specular highlights differ per material)."""
+    colors = np.asarray(colors, float)
+    n = len(parts)
+    groups: dict[tuple, list[trimesh.Trimesh]] = {}  # one draw call per distinct material
+    for part, rgb, m, r in zip(parts, colors, np.broadcast_to(metallic, n),
+                               np.broadcast_to(roughness, n)):
+        key = (*np.clip(rgb, 0.0, 1.0).tolist(), float(m), float(r))
+        groups.setdefault(key, []).append(trimesh.Trimesh(part.vertices, part.faces,
+                                                          process=False))
+    primitives = []
+    for (red, green, blue, m, r), meshes in groups.items():
+        material = pyrender.MetallicRoughnessMaterial(
+            baseColorFactor=[red, green, blue, 1.0], metallicFactor=m, roughnessFactor=r)
+        primitives += pyrender.Mesh.from_trimesh(trimesh.util.concatenate(meshes),
+                                                 material=material, smooth=smooth).primitives
+    return pyrender.Mesh(primitives=primitives)
+
+
+def part_id_mesh(parts: list[trimesh.Trimesh]) -> pyrender.Mesh:
+    """``parts`` with vertex colour ((i + 1) % 256, (i + 1) // 256, 0) for part i: rendered
+    with ``flat=True`` it gives each pixel's part (``decode_part_ids``)."""
+    if len(parts) > 65534:
+        raise ValueError(f"at most 65534 parts can be told apart; got {len(parts)}")
+    codes = []
+    for i, part in enumerate(parts):
+        code = np.array([(i + 1) % 256, (i + 1) // 256, 0, 255], np.uint8)
+        codes.append(np.tile(code, (len(part.vertices), 1)))
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False)
+                                     for p in parts])
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.concatenate(codes))
+    return pyrender.Mesh.from_trimesh(mesh, smooth=False)  # one draw call
+
+
+def decode_part_ids(color: np.ndarray) -> np.ndarray:
+    """(H, W) int part index of a ``flat`` render of a ``part_id_mesh`` (-1: background)."""
+    c = np.asarray(color, np.int64)
+    return c[..., 0] + 256 * c[..., 1] - 1
+
+
+def backproject(depth: ArrayLike, rows: ArrayLike, cols: ArrayLike, angles: ArrayLike,
+                distance: float, intrinsics: geometry.Intrinsics) -> np.ndarray:
+    """Object-frame points (P, 3) seen at pixel centres (rows, cols) (P,) with camera
+    depth ``depth`` (P,): the inverse of ``geometry.project_points``."""
+    z = np.asarray(depth, float)
+    u = np.asarray(cols, float) + 0.5
+    v = np.asarray(rows, float) + 0.5
+    cam = np.stack([(u - intrinsics.cx) * z / intrinsics.focal,
+                    -(v - intrinsics.cy) * z / intrinsics.focal, -z], -1)
+    pose = geometry.camera_pose(*_check_angles(angles), distance)
+    return cam @ pose[:3, :3].T + pose[:3, 3]
 
 
 @dataclasses.dataclass

@@ -68,7 +68,7 @@ def test_split_instances_fractions():
     assert sorted(small) == ["test", "train", "val"]
     np.testing.assert_array_equal(names, synthetic.split_instances(100, 0, (0.7, 0.2, 0.1)))
     four = synthetic.split_instances(100, seed=0, fractions=(0.6, 0.1, 0.1, 0.2))
-    assert [int(np.sum(four == s)) for s in synthetic.ALL_SPLITS] == [60, 10, 10, 20]
+    assert [int(np.sum(four == s)) for s in synthetic.ALL_SPLITS] == [60, 10, 10, 20, 0]
     assert sorted(synthetic.split_instances(4, 0, (0.9, 0.0, 0.0, 0.1))) == [
         "test", "test_ood", "train", "val"]
     assert "test_ood" not in synthetic.split_instances(10, 0, (0.8, 0.1, 0.1, 0.0))

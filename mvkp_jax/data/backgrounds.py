@@ -2,13 +2,17 @@
 
 Backgrounds are drawn from several families so that no single texture statistic gives
 the object away: two-colour gradients, multi-scale smooth noise, stripes, checkers and
-tiles, wood-like planks, random photographs (optional), each optionally overlaid with
-clutter shapes. Occluders are shapes filled with the same generators, placed over part of
-the object's box.
+tiles, wood-like planks, random photographs, each optionally overlaid with clutter shapes.
+Photographs (random crops, scales, flips and colour shifts) come from a user's folder
+(``PhotoPool``) or, by default, from the sample photographs that ship inside the
+scikit-image wheel (``bundled_photos``; nothing is downloaded): most of them for the
+ordinary splits, a few held out for the appearance-shift test split. Occluders are shapes
+filled with the same generators, placed over part of the object's box.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import Sequence
 
@@ -17,6 +21,12 @@ import numpy as np
 
 KINDS = ("gradient", "noise", "stripes", "checker", "planks", "photo")
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
+# scikit-image's bundled sample photographs (skimage/data in its wheel) used as
+# backgrounds; the held-out ones appear only in the appearance-shift split.
+BUNDLED_PHOTOS = ("astronaut.png", "brick.png", "camera.png", "grass.png", "gravel.png",
+                  "motorcycle_left.png", "motorcycle_right.png", "coins.png", "page.png",
+                  "text.png", "clock_motion.png", "moon.png", "hubble_deep_field.jpg")
+BUNDLED_HELD_OUT_PHOTOS = ("coffee.png", "rocket.jpg", "chelsea.png")
 
 
 def _color(rng: np.random.Generator) -> np.ndarray:
@@ -115,12 +125,19 @@ class PhotoPool:
       ValueError: if it holds no image files.
     """
 
-    def __init__(self, directory: str | Path, max_cached: int = 64, max_side: int = 640):
+    def __init__(self, directory: str | Path, max_cached: int = 64, max_side: int = 640,
+                 names: Sequence[str] | None = None):
         self.directory = Path(directory)
         if not self.directory.is_dir():
             raise FileNotFoundError(f"backgrounds_dir {self.directory} is not a directory")
-        self.paths = sorted(p for p in self.directory.rglob("*")
-                            if p.suffix.lower() in PHOTO_SUFFIXES)
+        if names is not None:  # exactly these files of the directory
+            self.paths = [self.directory / n for n in names]
+            missing = [str(p) for p in self.paths if not p.is_file()]
+            if missing:
+                raise FileNotFoundError(f"background photos not found: {missing}")
+        else:
+            self.paths = sorted(p for p in self.directory.rglob("*")
+                                if p.suffix.lower() in PHOTO_SUFFIXES)
         if not self.paths:
             raise ValueError(f"backgrounds_dir {self.directory} holds no images "
                              f"({', '.join(PHOTO_SUFFIXES)})")
@@ -153,6 +170,30 @@ class PhotoPool:
         return cv2.resize(np.ascontiguousarray(crop), (w, h)).astype(np.float32)
 
 
+def bundled_photos(held_out: bool = False) -> PhotoPool:
+    """The photographs shipped in the scikit-image wheel (``BUNDLED_PHOTOS``, or with
+    ``held_out`` the disjoint ``BUNDLED_HELD_OUT_PHOTOS``); read from the installed
+    package, never downloaded.
+
+    Raises:
+      ImportError: if scikit-image is not installed (a dependency of mvkp_jax).
+    """
+    spec = importlib.util.find_spec("skimage")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError("the default photo backgrounds are scikit-image's bundled sample "
+                          "images: pip install scikit-image (or pass backgrounds_dir)")
+    data = Path(list(spec.submodule_search_locations)[0]) / "data"
+    return PhotoPool(data, names=BUNDLED_HELD_OUT_PHOTOS if held_out else BUNDLED_PHOTOS)
+
+
+def _color_shift(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
+    """Photographs under other white balance, exposure and saturation (float RGB)."""
+    img = img * rng.uniform(0.8, 1.2, 3).astype(np.float32) * np.float32(rng.uniform(0.7, 1.2))
+    grey = img.mean(axis=-1, keepdims=True)
+    sat = 0.0 if rng.random() < 0.15 else rng.uniform(0.6, 1.3)
+    return grey + np.float32(sat) * (img - grey)
+
+
 _GENERATORS = {"gradient": _gradient, "noise": _noise, "stripes": _stripes,
                "checker": _checker, "planks": _planks}
 
@@ -177,7 +218,7 @@ def random_background(rng: np.random.Generator, h: int, w: int,
     only_photos = names == ["photo"]
     if photos is not None and (kinds is None or "photo" in names) and (
             only_photos or rng.random() < 0.5):
-        img = photos.sample(rng, h, w)
+        img = _color_shift(rng, photos.sample(rng, h, w))
     else:
         procedural = [k for k in names if k != "photo"] or ["noise"]
         img = _GENERATORS[str(rng.choice(procedural))](rng, h, w).astype(np.float32)

@@ -52,7 +52,7 @@ class ExperimentData:
     template_views: dict[str, np.ndarray]  # the m fixed views (stage 2)
     clean: Dataset | None = None           # "D" regime renders of other instances
     # Shifted test splits of a synthetic set when it has them (``synthetic.EXTRA_SPLITS``:
-    # "test_ood", the held-out styles), by name.
+    # "test_ood", the held-out styles; "test_appearance", held-out appearance), by name.
     extra: dict[str, Dataset] = dataclasses.field(default_factory=dict)
     _loaded: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict,
                                                                   repr=False)
@@ -117,8 +117,9 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     d = config.data
     root = Path(d.root) if d.root else workdir / "data" / config.category
     counts = [int(d.num_train), int(d.num_val), int(d.num_test)]
-    if int(d.get("num_test_ood", 0)):  # out-of-family test split (held-out styles)
-        counts.append(int(d.num_test_ood))
+    extra = [int(d.get("num_test_ood", 0)), int(d.get("num_test_appearance", 0))]
+    if any(extra):  # out-of-family (held-out styles) and appearance-shift test splits
+        counts += extra if extra[1] else extra[:1]
     total = sum(counts)
     fractions = tuple(n / total for n in counts)
     scene = synthetic.SceneConfig(split_fractions=fractions)

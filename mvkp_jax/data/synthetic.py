@@ -1,20 +1,25 @@
 """The embedded "real-like" synthetic image set: generation, on-disk format and loader.
 
 Images are random procedural instances (``mvkp_jax.shapes``, never the template) at
-Pascal3D+-like viewpoints, with random lights, procedural or photographic backgrounds,
-truncated crops and occluders, cropped like real data (jittered object box, long side to
-``image_size``, zero pad). Keypoint visibility combines the depth buffer, occluders and
-the crop window; keypoints a style has no counterpart for (``ShapeInstance.absent``) are
-never visible.
+Pascal3D+-like viewpoints, with per-part procedural materials (``shapes.textures``:
+wood, fabric, leather, metal, paint, with specular gloss), several random lights, a
+contact shadow, photographic (scikit-image's bundled samples, or ``backgrounds_dir``) or
+procedural backgrounds, truncated crops, occluders, blur, noise and JPEG artefacts,
+cropped like real data (jittered object box, long side to ``image_size``, zero pad).
+Keypoint visibility combines the depth buffer, occluders and the crop window; keypoints a
+style has no counterpart for (``ShapeInstance.absent``) are never visible.
 
 Splits are by instance and the train/val/test instances come from the family's in-family
 styles only. The optional ``test_ood`` split (a 4th entry of
 ``SceneConfig.split_fractions``) holds instances of the family's held-out styles
 (``Family.held_out_styles``, e.g. office chairs and stools), never seen in any other
-split: the out-of-family test.
+split: the out-of-family test. The optional ``test_appearance`` split (5th entry) holds
+in-family instances seen under held-out appearance: texture kinds never used otherwise
+(marble, plaid), one strongly tinted light from behind or low, and held-out photographs
+only as backgrounds (``backgrounds.BUNDLED_HELD_OUT_PHOTOS``).
 
-On-disk format (``FORMAT_VERSION`` 2; 1 had no ``test_ood`` and no style hold-out) of a
-directory DIR::
+On-disk format (``FORMAT_VERSION`` 3; 2 had untextured parts and no
+``test_appearance``, 1 no ``test_ood``) of a directory DIR::
 
   DIR/meta.json          category, image_size, seed, num_images, num_instances,
                          views_per_instance, per-split counts, format_version, the
@@ -53,14 +58,14 @@ import pyrender
 from tqdm import tqdm
 
 from mvkp_jax import geometry, keypoints, preprocess, render
-from mvkp_jax.data import backgrounds
+from mvkp_jax.data import backgrounds, scene
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.shapes import get_family
 from mvkp_jax.shapes.instance import ShapeInstance
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 SPLITS = ("train", "val", "test")  # the in-family splits
-EXTRA_SPLITS = ("test_ood",)  # optional shifted test splits (module docstring)
+EXTRA_SPLITS = ("test_ood", "test_appearance")  # optional shifted test splits (module docstring)
 ALL_SPLITS = SPLITS + EXTRA_SPLITS
 ANNOTATION_KEYS = ("filename", "angles", "distance", "box", "keypoints", "keypoint_visible",
                    "dense_keypoints", "dense_visible", "instance", "split", "occluded",
@@ -73,6 +78,9 @@ class SceneConfig:
 
     views_per_instance: int = 8
     render_scale: float = 2.0  # render side = render_scale * image_size
+    # Camera distance in object diagonals. The crop is resized to a fixed size, so a random
+    # distance is a random field of view as well: near and wide (strong perspective) to
+    # far and narrow (nearly orthographic), as in real crops.
     distance_range: tuple[float, float] = (2.2, 5.0)
     elevation_tail_prob: float = 0.2  # else elevation ~ U(0, 30)
     tilt_sigma: float = 4.0
@@ -82,8 +90,12 @@ class SceneConfig:
     # Depth-test tolerance (scene units, object diagonal 1): keypoints sit on part corners
     # and leg ends, where 1 cm flags visible leg feet as hidden by the leg's own side.
     visibility_tol: float = 0.03
-    # Instance fractions of (train, val, test[, test_ood]); test_ood: the held-out styles.
+    # Instance fractions of (train, val, test[, test_ood[, test_appearance]]).
     split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
+    textures: bool = True  # per-part procedural materials; False: flat vertex colours
+    shadow_prob: float = 0.7  # contact shadow on the ground (needs textures)
+    jpeg_prob: float = 0.5
+    photo_backgrounds: bool = True  # bundled photographs when no backgrounds_dir is given
 
 
 def sample_viewpoint(rng: np.random.Generator, config: SceneConfig = SceneConfig()
@@ -98,8 +110,17 @@ def sample_viewpoint(rng: np.random.Generator, config: SceneConfig = SceneConfig
     return angles, float(rng.uniform(*config.distance_range))
 
 
-def random_lights(rng: np.random.Generator, angles: np.ndarray) -> tuple[list, float]:
-    """A key light (and maybe a fill light) around the camera's side, and an ambient level."""
+def random_lights(rng: np.random.Generator, angles: np.ndarray, shifted: bool = False
+                  ) -> tuple[list, float]:
+    """A key light (and maybe a fill and a rim light) around the camera's side, near white,
+    and an ambient level. ``shifted`` (the appearance-shift split): one strongly tinted
+    light from behind or low on the side, and little ambient, never drawn otherwise."""
+    if shifted:
+        az = angles[0] + rng.choice([-1.0, 1.0]) * rng.uniform(110.0, 180.0)
+        pose = geometry.camera_pose(az, rng.uniform(0.0, 15.0), 0.0, 1.0)
+        tint = np.array([1.0, 0.7, 0.4]) if rng.random() < 0.5 else np.array([0.5, 0.7, 1.0])
+        light = pyrender.DirectionalLight(color=tint, intensity=rng.uniform(3.0, 6.0))
+        return [(light, pose)], float(rng.uniform(0.05, 0.15))
     lights = []
     for intensity in (rng.uniform(1.5, 4.5), rng.uniform(0.3, 1.5) if rng.random() < 0.6 else 0):
         if intensity == 0:
@@ -108,6 +129,11 @@ def random_lights(rng: np.random.Generator, angles: np.ndarray) -> tuple[list, f
         pose = geometry.camera_pose(az, rng.uniform(5.0, 80.0), 0.0, 1.0)
         tint = np.clip(1.0 + rng.normal(0.0, 0.08, 3), 0.75, 1.0)
         lights.append((pyrender.DirectionalLight(color=tint, intensity=intensity), pose))
+    if rng.random() < 0.35:  # rim light from behind the object
+        pose = geometry.camera_pose(angles[0] + 180.0 + rng.uniform(-40.0, 40.0),
+                                    rng.uniform(20.0, 60.0), 0.0, 1.0)
+        lights.append((pyrender.DirectionalLight(color=np.ones(3),
+                                                 intensity=rng.uniform(0.5, 2.0)), pose))
     return lights, float(rng.uniform(0.1, 0.5))
 
 
@@ -129,16 +155,26 @@ def _jitter_box(rng: np.random.Generator, box: Sequence[float], config: SceneCon
 
 def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_size: int,
                      rng: np.random.Generator, photos: backgrounds.PhotoPool | None = None,
-                     config: SceneConfig = SceneConfig()) -> dict[str, Any]:
+                     config: SceneConfig = SceneConfig(),
+                     look: scene.InstanceLook | None = None) -> dict[str, Any]:
     """One real-like crop of ``instance``: image (S, S, 3) uint8 plus its annotation.
 
-    The crop is taken first and the background, occluder and noise are drawn at crop
-    resolution: the same picture as compositing at render size, at a fraction of the cost.
+    The crop is taken first and the background, shadow, occluder and noise are drawn at
+    crop resolution: the same picture as compositing at render size, at a fraction of the
+    cost. ``look`` (``scene.instance_look``) fixes the instance's materials across its
+    views; without one, ``config.textures`` samples materials for this view alone.
     """
     schema = keypoints.get_schema(instance.category)
     angles, distance = sample_viewpoint(rng, config)
-    lights, ambient = random_lights(rng, angles)
-    out = renderer.render(instance.mesh, *angles, distance, lights=lights, ambient=ambient)
+    if look is None and config.textures:
+        look = scene.instance_look(instance, rng)
+    shifted = look is not None and look.shifted
+    lights, ambient = random_lights(rng, angles, shifted)
+    if look is None:
+        out = renderer.render(instance.mesh, *angles, distance, lights=lights, ambient=ambient)
+    else:
+        out = scene.render_textured(renderer, look, angles, distance, lights=lights,
+                                    ambient=ambient)
     exists = instance.keypoint_exists()
     dense3d, dense_exists = keypoints.densify(schema, instance.keypoints, exists)
     pts = np.concatenate([instance.keypoints, dense3d])
@@ -154,7 +190,12 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
     # Resampling the mask as floats gives the soft, anti-aliased silhouette of a photo.
     alpha = preprocess.crop_and_resize(out.mask.astype(np.float32), box, s)[0][..., None]
     inside = preprocess.crop_and_resize(np.ones(out.mask.shape, bool), box, s)[0]
-    bg = backgrounds.random_background(rng, s, s, photos).astype(np.float32)
+    bg = backgrounds.random_background(rng, s, s, photos, kinds=(
+        ["photo"] if shifted and photos is not None else None)).astype(np.float32)
+    if look is not None and rng.random() < config.shadow_prob:
+        key = lights[0][1][:3, 2] if lights else None  # towards the key light
+        bg *= 1.0 - scene.contact_shadow(rng, look, angles, distance, renderer.intrinsics,
+                                         transform, s, key)[..., None]
     image = alpha * color.astype(np.float32) + (1.0 - alpha) * bg
     col = np.clip(np.floor(kp[:, 0]).astype(int), 0, s - 1)
     row = np.clip(np.floor(kp[:, 1]).astype(int), 0, s - 1)
@@ -164,10 +205,8 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
         occ, fill = backgrounds.random_occluder(rng, occ_box, s, s, photos)
         image[occ] = fill[occ]
         visible &= ~occ[row, col]
-    if rng.random() < 0.3:
-        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.3, 1.0))
-    image += rng.normal(0.0, rng.uniform(0.0, 6.0), image.shape).astype(np.float32)
-    image = np.where(inside[..., None], np.clip(image, 0, 255), 0).astype(np.uint8)
+    image = scene.camera_artefacts(rng, image, jpeg_prob=config.jpeg_prob)
+    image = np.where(inside[..., None], image, 0).astype(np.uint8)
     n = schema.num_keypoints
     return {"image": image, "angles": angles.astype(np.float32), "distance": np.float32(distance),
             "box": box.astype(np.float32), "keypoints": kp[:n].astype(np.float32),
@@ -272,10 +311,15 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
     if _prepare_dir(root, wanted, overwrite):
         return root
-    photos = None if backgrounds_dir is None else backgrounds.PhotoPool(backgrounds_dir)
+    if backgrounds_dir is not None:
+        photos = backgrounds.PhotoPool(backgrounds_dir)
+    else:
+        photos = backgrounds.bundled_photos() if config.photo_backgrounds else None
     views = config.views_per_instance
     num_instances = math.ceil(num_images / views)
     splits = split_instances(num_instances, seed, config.split_fractions)
+    held_photos = (backgrounds.bundled_photos(held_out=True) if "test_appearance" in splits
+                   else None)
     side = int(round(config.render_scale * image_size))
     focal = render.focal_to_fit(side, distance=config.distance_range[0], fill=0.95)
     chunks, params = [], []
@@ -289,8 +333,10 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
             chunk_path = root / "chunks" / f"{inst_id:06d}.npz"
             chunk = _load_chunk(chunk_path, last - first)
             if chunk is None:
+                shifted = bool(splits[inst_id] == "test_appearance")
                 chunk = _render_chunk(renderer, family.build(p), root, first, last, image_size,
-                                      np.random.default_rng([seed, inst_id, 1]), photos, config)
+                                      np.random.default_rng([seed, inst_id, 1]),
+                                      held_photos if shifted else photos, config, shifted)
                 chunk["instance"] = np.full(last - first, inst_id, np.int32)
                 chunk["split"] = np.full(last - first, splits[inst_id])
                 _save_npz_atomic(chunk_path, chunk)
@@ -310,12 +356,17 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
 
 def _render_chunk(renderer: render.Renderer, instance: ShapeInstance, root: Path, first: int,
                   last: int, image_size: int, rng: np.random.Generator,
-                  photos: backgrounds.PhotoPool | None, config: SceneConfig
-                  ) -> dict[str, np.ndarray]:
-    """Render and write images ``first``..``last - 1`` of one instance; their annotations."""
+                  photos: backgrounds.PhotoPool | None, config: SceneConfig,
+                  shifted: bool = False) -> dict[str, np.ndarray]:
+    """Render and write images ``first``..``last - 1`` of one instance; their annotations.
+
+    The instance keeps one set of materials over its views (``shifted``: the held-out
+    appearance of the appearance-shift split)."""
     rows = []
+    look = scene.instance_look(instance, rng, shifted=shifted) if config.textures else None
     for index in range(first, last):
-        view = render_real_like(renderer, instance, image_size, rng, photos, config)
+        view = render_real_like(renderer, instance, image_size, rng, photos, config,
+                                look=look)
         name = f"{index:06d}.png"
         cv2.imwrite(str(root / "images" / name), cv2.cvtColor(view.pop("image"),
                                                                cv2.COLOR_RGB2BGR),
