@@ -6,7 +6,8 @@ jnp functions here reproduce its ``encode`` / ``decode`` for traced float32 arra
 
 from __future__ import annotations
 
-from typing import Literal, Mapping
+from collections.abc import Mapping
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -115,3 +116,34 @@ def decode_angles(
         else:
             angles.append(_soft_angle(probs, b, window))
     return jnp.stack(angles, axis=-1), confidence
+
+
+def window_mass(probs: jax.Array, bins: AngleBins, angle: jax.Array,
+                half_width: float) -> jax.Array:
+    """Probability mass of the bins whose centres lie within ``half_width`` degrees of
+    ``angle``: probs (B, n), angle (B,) degrees -> (B,) in [0, 1].
+
+    Circular bins measure the distance around the circle, linear bins along the line.
+    """
+    centres = bin_centres(bins)[None, :]
+    diff = jnp.abs(centres - jnp.asarray(angle, jnp.float32)[:, None])
+    if bins.circular:
+        diff = jnp.minimum(diff, 360.0 - diff)
+    return jnp.where(diff <= half_width, probs, 0.0).sum(-1)
+
+
+def pose_score(logits: Mapping[str, jax.Array], bins: PoseBins, angles: jax.Array, *,
+               half_width: float = 30.0) -> jax.Array:
+    """Raw (uncalibrated) confidence of decoded ``angles`` (B, 3): (B,) in [0, 1].
+
+    The product over the three heads of the softmax mass within ``half_width`` degrees of
+    that head's decoded angle: if the heads were independent and their distributions true,
+    the probability that every angle is within ``half_width`` of the truth. Unlike the
+    top-bin probability it does not depend on the bin width. ``mvkp_jax.calibration`` maps
+    it to P(geodesic error < pi/6).
+    """
+    score = 1.0
+    for i, (name, b) in enumerate(zip(HEADS, bins)):
+        probs = jax.nn.softmax(jnp.asarray(logits[name]), axis=-1)
+        score = score * window_mass(probs, b, angles[:, i], half_width)
+    return score
