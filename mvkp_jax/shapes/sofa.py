@@ -45,7 +45,7 @@ def sample_params(rng: np.random.Generator, held_out: bool | None = None
     ``HELD_OUT_STYLES`` (see ``styles.pick``).
     """
     u = rng.uniform
-    seats = int(rng.choice([2, 3], p=[0.45, 0.55]))
+    seats = int(rng.choice([2, 3, 4], p=[0.45, 0.42, 0.13]))  # loveseat to long sofa
     arm_style = styles.pick(rng, ARM_STYLES, [0.12, 0.38, 0.3, 0.2], HELD_OUT_STYLES, held_out)
     base_top = u(0.22, 0.36)
     ct = u(0.08, 0.18)

@@ -1,6 +1,6 @@
 """Procedural tables: rectangular, round or oval tops of varied thickness on four legs
-(round/square/tapered, optional apron and shelf), two trestles, a pedestal or two slab
-sides.
+(round/square/tapered, optional apron, shelf and H or box stretchers), two trestles, a
+pedestal or two slab sides (trestle and pedestal tables are the held-out styles).
 
 Working units are metres; floor at y = 0, front toward +x, length along z. Keypoints
 (METHOD.md section 4, left = +z): top corners 0 lower_left (+x, +z), 1 upper_left
@@ -68,6 +68,8 @@ def sample_params(rng: np.random.Generator, held_out: bool | None = None
         "trestle_width": u(0.04, 0.1), "pedestal_reach": u(0.2, 0.35),
         "panel_thickness": u(0.02, 0.06), "modesty_panel": bool(rng.random() < 0.5),
         "top_material": top_mat, "top_color": top.tolist(), "leg_color": legs.tolist(),
+        "stretchers": str(rng.choice(["none", "h", "box"], p=[0.6, 0.2, 0.2])),
+        "stretcher_height": u(0.12, 0.3),
     }
 
 
@@ -109,6 +111,20 @@ def _legs(p: dict[str, Any], hx: float, hz: float, y_under: float) -> tuple[list
                            ([-fx, y_under - a, fz - 0.02], [fx, y_under + 0.002, fz]),
                            ([-fx, y_under - a, -fz], [fx, y_under + 0.002, -fz + 0.02])):
                 out.append(parts.box(lo, hi, col, rng))
+        kind = p.get("stretchers", "none")
+        if kind != "none" and not p["shelf"]:
+            # H: a rail along each short side joined by one along the length; box: all four.
+            y, rr = p["stretcher_height"] * y_under, 0.5 * r
+            feet_at = {(sx, sz): np.array([sx * fx, y, sz * fz]) for sx, sz in CORNER_SIGNS}
+            for sz in (1, -1):
+                out.append(parts.cylinder(feet_at[(1, sz)], feet_at[(-1, sz)], rr, col,
+                                          rng=rng))
+            if kind == "box":
+                for sx in (1, -1):
+                    out.append(parts.cylinder(feet_at[(sx, 1)], feet_at[(sx, -1)], rr, col,
+                                              rng=rng))
+            else:
+                out.append(parts.cylinder([0.0, y, fz], [0.0, y, -fz], rr, col, rng=rng))
         if p["shelf"]:
             y = 0.3 * y_under
             out.append(parts.box([-fx - r * 0.5, y, -fz - r * 0.5], [fx + r * 0.5, y + 0.02,
