@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import nnx
 
+from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
 from mvkp_jax import decoding
 from mvkp_jax.geometry import AngleBins, make_pose_bins
 from mvkp_jax.models.pose_net import PoseInception, PoseNetwork
@@ -126,6 +129,80 @@ def test_forward_dropout_is_driven_by_the_key_only():
     assert any(not np.allclose(x, y) for x, y in zip(jax.tree.leaves(old), jax.tree.leaves(new)))
     with pytest.raises(ValueError, match="key is required"):
         nnx.merge(graphdef, state)(corr, query, train=True)
+
+
+# ----------------------------------------------------------------- torch reference
+TORCH_REF = Path(__file__).parent / "torch_ref" / "pose_net_ref.py"
+REF_MAPS, REF_BINS, REF_WIDTH = 12, (12, 6, 4), 1 / 8
+TORCH_LEAF = {"kernel": "weight", "scale": "weight", "bias": "bias", "mean": "running_mean",
+              "var": "running_var"}
+
+
+def _torch_key(path: tuple) -> str:
+    """The torch peer's state_dict key of a JAX parameter path."""
+    parts = [str(p) for p in path]
+    if parts[0] == "query":  # QueryBranch(inception, conv) is Sequential(inception, conv)
+        parts[1] = {"inception": "0", "conv": "1"}[parts[1]]
+    if parts[0] in decoding.HEADS:  # [Linear, Linear] is Sequential(Linear, ReLU, Linear)
+        parts = ["heads", parts[0], {"0": "0", "1": "2"}[parts[1]], parts[2]]
+    return ".".join(parts[:-1] + [TORCH_LEAF[parts[-1]]])
+
+
+def _to_torch_layout(path: tuple, value: np.ndarray, map_size: int) -> np.ndarray:
+    if value.ndim == 4:  # conv HWIO -> OIHW
+        return value.transpose(3, 2, 0, 1)
+    if value.ndim == 2:  # dense (in, out) -> (out, in)
+        if str(path[0]) in decoding.HEADS and str(path[1]) == "0":
+            # JAX flattens the (h, w, c) features row-major, torch the (c, h, w) ones.
+            side = map_size // 4
+            value = value.reshape(side, side, -1, value.shape[1]).transpose(2, 0, 1, 3)
+            value = value.reshape(-1, value.shape[-1])
+        return value.T
+    return value
+
+
+@pytest.fixture(scope="module")
+def pose_net_and_inputs():
+    net = PoseNetwork(REF_MAPS, DIM, SIZE, width=REF_WIDTH, bins_counts=REF_BINS, dropout=0.0,
+                      rngs=nnx.Rngs(params=jax.random.key(3, impl="rbg")))
+    # Random BatchNorm affines and running statistics: eval mode then depends on all four.
+    rng = np.random.default_rng(5)
+    for _, module in nnx.iter_modules(net):
+        if isinstance(module, nnx.BatchNorm):
+            n = module.mean.shape[0]
+            module.scale[...] = jnp.asarray(rng.uniform(0.5, 1.5, n), jnp.float32)
+            module.bias[...] = jnp.asarray(rng.uniform(-0.3, 0.3, n), jnp.float32)
+            module.mean[...] = jnp.asarray(rng.uniform(-0.2, 0.2, n), jnp.float32)
+            module.var[...] = jnp.asarray(rng.uniform(0.5, 2.0, n), jnp.float32)
+    corr = rng.uniform(size=(3, SIZE, SIZE, REF_MAPS)).astype(np.float32)
+    query = rng.normal(size=(3, 2 * SIZE, 2 * SIZE, DIM)).astype(np.float32)
+    return net, corr, query
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_forward_matches_the_torch_peer_on_the_same_weights(pose_net_and_inputs, train):
+    if torch_python() is None:
+        pytest.skip(".venv-torch/bin/python not found (run `make torch-env`): no torch parity")
+    net, corr, query = pose_net_and_inputs
+    flat = nnx.to_flat_state(nnx.state(net))
+    state_dict = {f"state_dict/{_torch_key(path)}":
+                  _to_torch_layout(path, np.asarray(var.get_value()), SIZE)
+                  for path, var in flat}
+    assert len(state_dict) == len(flat)  # the key mapping is one to one
+    args = {"num_maps": REF_MAPS, "descriptor_dim": DIM, "map_size": SIZE,
+            "bins": list(REF_BINS), "width": REF_WIDTH, "train": train}
+    out = run_torch_script(TORCH_REF, {"corr": corr, "query": query, **state_dict}, args,
+                           timeout=300)
+    # Every parameter and statistic of the peer was set (its batch counters are unused).
+    assert all(k.endswith("num_batches_tracked") for k in out["missing"]), out["missing"]
+    graphdef, state = nnx.split(net)
+    got = jax.jit(lambda s, c, q: nnx.merge(graphdef, s)(c, q, train=train))(state, corr, query)
+    for head, n in zip(decoding.HEADS, REF_BINS):
+        want = out[f"logits/{head}"]
+        assert want.shape == (3, n)
+        assert want.std() > 1e-2  # a non-degenerate reference
+        # float32 through ~20 layers; batch statistics of 3 samples amplify rounding to 3e-5.
+        np.testing.assert_allclose(got[head], want, rtol=1e-4, atol=1e-4, err_msg=head)
 
 
 # ----------------------------------------------------------------- binning and decoding
