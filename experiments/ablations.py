@@ -13,19 +13,20 @@ All runs of an ablation share one generated data set; runs whose stage 1 is iden
 the first run's trained descriptor network (its checkpoint is copied, so stage 1 is skipped).
 Every variant is compared with the first on the same test images: the table gives the
 differences with 95% paired-bootstrap intervals, so that noise is not read as an effect.
+User errors end as one line and exit status 2 (``--verbose``: with the traceback).
 """
 
 import shutil
 from pathlib import Path
 
 from absl import app, flags
-from ml_collections import config_flags
 
+from experiments import cli
 from experiments.ablation_plan import ABLATIONS, apply_overrides, variants, write_summary
 from mvkp_jax import pipeline, runtime
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/quick.py",
-                                          "Base experiment config.", lock_config=False)
+_CONFIG = cli.define_config_file("config", "experiments/configs/quick.py",
+                                 "Base experiment config.", lock_config=False)
 _WORKDIR = flags.DEFINE_string("workdir", "runs/ablations", "Root of the ablation runs.")
 _ABLATION = flags.DEFINE_enum("ablation", "views", ABLATIONS, "Which ablation to run.")
 _VIEWS = flags.DEFINE_list("views", ["1", "2", "3", "4", "5", "6", "7"], "m values (views).")
@@ -34,6 +35,8 @@ _VIEWS = flags.DEFINE_list("views", ["1", "2", "3", "4", "5", "6", "7"], "m valu
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    if not all(v.strip().isdigit() and int(v) >= 1 for v in _VIEWS.value):
+        raise app.UsageError(f"--views must be positive integers; got {_VIEWS.value}")
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     base = _CONFIG.value
@@ -57,4 +60,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -4,7 +4,9 @@ r"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.d
       --out=data/chair [--seed=0] [--backgrounds_dir=photos/] [--views_per_instance=8]
 
 Re-running with the same arguments resumes an interrupted run; other arguments need
-``--overwrite``.
+``--overwrite``, which deletes only the files this tool wrote. ``--out`` must be a new or
+empty folder, or one this tool made (its meta.json): any other folder is refused untouched.
+User errors end as one line and exit status 2 (``--verbose``: with the traceback).
 """
 
 from __future__ import annotations
@@ -16,17 +18,20 @@ from pathlib import Path
 
 from absl import app, flags
 
+from experiments import cli
 from mvkp_jax.data import synthetic
+from mvkp_jax.shapes import FAMILIES
 
-_CATEGORY = flags.DEFINE_string("category", "chair", "chair, sofa, table or bed.")
-_NUM_IMAGES = flags.DEFINE_integer("num_images", 1000, "Images to generate.")
-_IMAGE_SIZE = flags.DEFINE_integer("image_size", 224, "Side of the square crops (pixels).")
+_CATEGORY = flags.DEFINE_enum("category", "chair", sorted(FAMILIES), "Object class.")
+_NUM_IMAGES = flags.DEFINE_integer("num_images", 1000, "Images to generate.", lower_bound=1)
+_IMAGE_SIZE = flags.DEFINE_integer("image_size", 224, "Side of the square crops (pixels).",
+                                   lower_bound=8)
 _OUT = flags.DEFINE_string("out", None, "Output directory.", required=True)
 _SEED = flags.DEFINE_integer("seed", 0, "Seed: same seed, same images.")
 _BACKGROUNDS = flags.DEFINE_string("backgrounds_dir", None,
                                    "Optional directory of background photographs.")
 _VIEWS = flags.DEFINE_integer("views_per_instance", synthetic.SceneConfig.views_per_instance,
-                              "Images rendered per procedural instance.")
+                              "Images rendered per procedural instance.", lower_bound=1)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Regenerate a set made with other arguments.")
 
 
@@ -48,6 +53,8 @@ def make_data(category: str, num_images: int, image_size: int, out: str | Path, 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    if _BACKGROUNDS.value and not Path(_BACKGROUNDS.value).is_dir():
+        raise app.UsageError(f"--backgrounds_dir={_BACKGROUNDS.value} is not a directory")
     summary = make_data(_CATEGORY.value, _NUM_IMAGES.value, _IMAGE_SIZE.value, _OUT.value,
                         seed=_SEED.value, backgrounds_dir=_BACKGROUNDS.value,
                         views_per_instance=_VIEWS.value, overwrite=_OVERWRITE.value)
@@ -55,4 +62,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

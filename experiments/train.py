@@ -6,20 +6,22 @@ r"""Train (and evaluate) one experiment.
   python -m experiments.train --config=experiments/configs/cpu_full.py --workdir=runs/s1 \
       --stages=descriptor   # stage 1 alone, with its descriptor report
 
-Re-running the same command resumes from the last checkpoint of the unfinished stage.
+Re-running the same command resumes from the last checkpoint of the unfinished stage; a
+config that differs from the workdir's (other than the fields ``config_checks`` documents
+as safe, e.g. larger step counts) is refused before anything is written. User errors end
+as one line and exit status 2 (``--verbose``: with the traceback).
 """
 
-import sys
 from pathlib import Path
 
 from absl import app, flags
-from ml_collections import config_flags
 
+from experiments import cli
 from mvkp_jax import pipeline, runtime
 from mvkp_jax.train import sharding
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/default.py",
-                                          "Experiment config file.", lock_config=True)
+_CONFIG = cli.define_config_file("config", "experiments/configs/default.py",
+                                 "Experiment config file.", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for data, checkpoints and reports.",
                                required=True)
 _EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split after training.")
@@ -51,13 +53,5 @@ def _print_outputs(workdir: Path, *, stages: str) -> None:
         print(f"checkpoint: {checkpoint}")
 
 
-def _parse_flags(argv):
-    try:
-        return flags.FLAGS(argv)
-    except (AttributeError, KeyError) as err:  # ml_collections: an unknown --config.<field>
-        bad = [a.split("=")[0] for a in argv[1:] if a.startswith("--config.")]
-        sys.exit(f"FATAL: unknown config field among {bad}: {err}")
-
-
 if __name__ == "__main__":
-    app.run(main, flags_parser=_parse_flags)
+    cli.run(main)

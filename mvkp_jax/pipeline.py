@@ -7,6 +7,7 @@ finished stage is skipped (its final checkpoint is restored).
 
 from __future__ import annotations
 
+import contextlib
 import zlib
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from flax import nnx
 from mvkp_jax import losses
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData, prepare_data
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import (CorrespondencePoseModel, ViewpointBaseline,
                                         encoder_config, pose_bins)
@@ -28,10 +30,12 @@ from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import pose as stage2
 from mvkp_jax.train import sharding
 from mvkp_jax.train.checkpoint import Checkpointer
+from mvkp_jax.train.config_checks import check_resume, validate_config
 from mvkp_jax.train.experiment_state import save_config, stage_steps, stage_train_state
 from mvkp_jax.train.loop import LoopConfig, run_loop
 from mvkp_jax.train.state import make_train_step
 from mvkp_jax.train.writer import MetricWriter
+from mvkp_jax.workdir_lock import WorkdirLock
 
 EVAL_BATCH = 32
 
@@ -277,19 +281,25 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str | Path, *
     report (``descriptor_report``); a later ``stages="all"`` run in the same workdir reuses
     that stage-1 checkpoint. In a multi-process run every process trains; only process 0
     writes the config, logs and the report (checkpoints are written jointly by Orbax).
+
+    Before anything is written the config is validated (``config_checks``), the workdir is
+    locked against a second run (``workdir_lock``) and, when it holds a config.json, the
+    config must be one that may resume it (``config_checks.check_resume``).
     """
     if stages not in STAGE_CHOICES:
-        raise ValueError(f"stages must be one of {STAGE_CHOICES}; got {stages!r}")
-    if stages == "descriptor" and config.method != "method":
-        raise ValueError("stages='descriptor' needs config.method='method' (the baseline has "
-                         "no descriptor stage)")
+        raise ConfigError(f"stages must be one of {STAGE_CHOICES}; got {stages!r}")
+    validate_config(config, stages=stages)
     workdir = Path(workdir).resolve()
     check_workdir(workdir)
-    if config.method not in ("method", "baseline"):
-        raise ValueError(f"config.method must be 'method' or 'baseline'; got "
-                         f"{config.method!r}")
-    if sharding.is_primary():
-        save_config(config, workdir)
+    lock = WorkdirLock(workdir) if sharding.is_primary() else contextlib.nullcontext()
+    with lock:
+        check_resume(config, workdir)
+        if sharding.is_primary():
+            save_config(config, workdir)
+        return _train_and_evaluate(config, workdir, evaluate=evaluate, stages=stages)
+
+
+def _train_and_evaluate(config, workdir: Path, *, evaluate: bool, stages: str):
     writer = sharding.make_writer(workdir, tensorboard=bool(config.tensorboard))
     try:
         data = _prepare_data_once(config, workdir)

@@ -130,6 +130,9 @@ def test_template_pool_cache_follows_the_seed(trained, tmp_path):
     first = prepare_data(config, copy).template_pool
     reseeded = config.copy_and_resolve_references()
     reseeded.seed = config.seed + 1
+    # The workdir's own image set was made with the old seed and is refused for another one;
+    # given as data.root it is used as it is, so only the render cache is exercised here.
+    reseeded.data.root = str(copy / "data" / config.category)
     second = prepare_data(reseeded, copy).template_pool
     # Another seed draws other random template views instead of reusing the cached ones.
     assert not np.allclose(first["angles"], second["angles"])

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
+import zipfile
 from pathlib import Path
 
 import ml_collections
@@ -21,22 +23,46 @@ from absl import logging
 from mvkp_jax import geometry
 from mvkp_jax.data import clean_renders, synthetic
 from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset, SubsetDataset
+from mvkp_jax.errors import ConfigError
 
 REGIMES = ("N", "D")
 
 
-def _cached_npz(path: Path, make) -> dict[str, np.ndarray]:
-    """Load ``path`` or compute ``make()`` and save it there atomically."""
+PROVENANCE_KEY = "_provenance"  # JSON of what a cached render was made from
+
+
+def _cached_npz(path: Path, make, provenance: dict, *, on_mismatch: str = "rebuild"
+                ) -> dict[str, np.ndarray]:
+    """Load ``path`` if it was made from ``provenance``, else compute ``make()`` and save it
+    there atomically with that provenance.
+
+    A file made from something else is rebuilt (``on_mismatch="rebuild"``, for pure caches)
+    or refused with a ``ConfigError`` naming the differing fields (``"refuse"``, for files a
+    trained model depends on). A file from before provenance was recorded is rebuilt, or kept
+    under ``"refuse"`` (the caller checks what it can).
+    """
+    wanted = json.loads(json.dumps(provenance))
     if path.exists():
         try:
             with np.load(path) as f:
-                return {k: f[k] for k in f.files}
-        except (OSError, ValueError) as err:
+                arrays = {k: f[k] for k in f.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
             logging.warning("re-rendering %s: unreadable (%s)", path, err)
+        else:
+            stored = arrays.pop(PROVENANCE_KEY, None)
+            stored = None if stored is None else json.loads(str(stored))
+            if stored == wanted or (stored is None and on_mismatch == "refuse"):
+                return arrays
+            differ = sorted(k for k in set(wanted) | set(stored or {})
+                            if (stored or {}).get(k) != wanted.get(k))
+            if on_mismatch == "refuse":
+                raise ConfigError(f"{path} was made from other settings (differ: {differ}): "
+                                  "use a new workdir")
+            logging.warning("re-rendering %s: made from other settings (%s)", path, differ)
     arrays = make()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **arrays, **{PROVENANCE_KEY: np.array(json.dumps(wanted, sort_keys=True))})
     tmp.replace(path)
     return arrays
 
@@ -114,6 +140,8 @@ def _template(config: ml_collections.ConfigDict):
 
 
 def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]:
+    """The synthetic set of ``config``: generated into the workdir (and reused only when it
+    was made with the same arguments), or a set given by ``data.root``."""
     d = config.data
     root = Path(d.root) if d.root else workdir / "data" / config.category
     counts = [int(d.num_train), int(d.num_val), int(d.num_test)]
@@ -123,14 +151,26 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     total = sum(counts)
     fractions = tuple(n / total for n in counts)
     scene = synthetic.SceneConfig(split_fractions=fractions)
-    if not (root / "annotations.npz").exists():
-        logging.info("generating %d %s images into %s", total, config.category, root)
-        synthetic.generate(config.category, total, int(d.image_size), root,
-                           seed=int(config.seed), config=scene,
-                           backgrounds_dir=d.backgrounds_dir or None,
-                           progress=bool(config.progress))
-    return tuple(synthetic.load_synthetic(root, split, cache_images=True)
-                 for split in synthetic.SPLITS)
+    if not d.root or not (root / "annotations.npz").exists():
+        if not (root / "annotations.npz").exists():
+            logging.info("generating %d %s images into %s", total, config.category, root)
+        try:  # returns at once for a complete set made with these arguments
+            synthetic.generate(config.category, total, int(d.image_size), root,
+                               seed=int(config.seed), config=scene,
+                               backgrounds_dir=d.backgrounds_dir or None,
+                               progress=bool(config.progress))
+        except ConfigError as err:
+            raise ConfigError(f"the data set in {root} was made with other arguments (differ: "
+                              f"{getattr(err, 'fields', '?')}) than this config: use a new "
+                              "workdir or data.root") from err
+    splits = tuple(synthetic.load_synthetic(root, split, cache_images=True)
+                   for split in synthetic.SPLITS)
+    # A set given by data.root has its own counts; its class and image size must match.
+    made = splits[0]
+    if made.category != config.category or made.image_size != int(d.image_size):
+        raise ConfigError(f"{root} holds {made.image_size}px {made.category} images but the "
+                          f"config asks for {int(d.image_size)}px {config.category}")
+    return splits
 
 
 def _synthetic_extra_splits(config, workdir: Path) -> dict[str, Dataset]:
@@ -170,13 +210,18 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
     model = ("embedded" if template is None else
              "shapenet-" + hashlib.sha1(str(d.template_root).encode()).hexdigest()[:8])
     tag = f"{config.category}_{size}_{model}_seed{seed}"
+    made_from = {"category": config.category, "image_size": size,
+                 "template": str(d.template_root) or "embedded"}
     pool = _cached_npz(cache / f"template_pool_{tag}_{int(d.num_template_renders)}.npz",
                        lambda: clean_renders.random_template_renders(
                            config.category, int(d.num_template_renders), size,
-                           np.random.default_rng([seed, 1]), template=template))
+                           np.random.default_rng([seed, 1]), template=template),
+                       {**made_from, "seed": seed, "count": int(d.num_template_renders)})
     views = _cached_npz(workdir / "templates.npz", lambda: clean_renders.render_template_views(
         config.category, int(config.model.num_views), size,
-        elevation=float(config.model.template_elevation), template=template))
+        elevation=float(config.model.template_elevation), template=template),
+        {**made_from, "num_views": int(config.model.num_views),
+         "elevation": float(config.model.template_elevation)}, on_mismatch="refuse")
     expected = geometry.template_view_angles(int(config.model.num_views),
                                              float(config.model.template_elevation))
     if views["angles"].shape != expected.shape or not np.allclose(views["angles"], expected,
@@ -188,6 +233,8 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
         clean = ArrayDataset(_cached_npz(
             cache / f"clean_{tag}_{int(d.num_clean_renders)}.npz",
             lambda: clean_renders.render_clean_instances(config.category, int(d.num_clean_renders),
-                                                     size, np.random.default_rng([seed, 2]))))
+                                                     size, np.random.default_rng([seed, 2])),
+            {"category": config.category, "image_size": size, "seed": seed,
+             "count": int(d.num_clean_renders)}))
     return ExperimentData(train=train, val=val, test=test, template_pool=pool,
                           template_views=views, clean=clean, extra=extra)

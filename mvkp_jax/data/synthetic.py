@@ -37,8 +37,10 @@ Writing is resumable and crash-safe: each instance's views go to ``DIR/chunks/<i
 (atomically) after its images; the merged ``annotations.npz`` is written LAST, through a
 temporary file and ``os.replace``, so an interrupted run never leaves an annotation file
 that loads. Re-running with the same arguments keeps finished chunks and renders the
-rest; with different arguments it raises unless ``overwrite=True`` (regenerate). The
-split is by instance: train/val/test instances are disjoint.
+rest; with different arguments it raises unless ``overwrite=True`` (regenerate). Only a
+new or empty folder, or one this module made (its meta.json), is written to, and
+``overwrite`` deletes only the files this module writes (``ownership``). The split is by
+instance: train/val/test instances are disjoint.
 """
 
 from __future__ import annotations
@@ -47,7 +49,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import zipfile
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -60,6 +61,8 @@ from tqdm import tqdm
 from mvkp_jax import geometry, keypoints, preprocess, render
 from mvkp_jax.data import backgrounds, scene
 from mvkp_jax.data.batch import validate_batch
+from mvkp_jax.data.ownership import read_owned_meta, remove_matching
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.shapes import get_family
 from mvkp_jax.shapes.instance import ShapeInstance
 
@@ -67,6 +70,10 @@ FORMAT_VERSION = 3
 SPLITS = ("train", "val", "test")  # the in-family splits
 EXTRA_SPLITS = ("test_ood", "test_appearance")  # optional shifted test splits (module docstring)
 ALL_SPLITS = SPLITS + EXTRA_SPLITS
+TOOL = "mvkp_jax.data.synthetic"  # meta.json's "tool": the folder is this module's
+# The names of the files ``generate`` writes, per sub-folder: all it may ever delete.
+_WRITTEN = {"images": r"\d{6}\.png", "chunks": r"\d{6}\.npz(\.tmp)?",
+            "": r"annotations\.npz(\.tmp)?|meta\.json\.tmp"}  # meta.json: rewritten
 ANNOTATION_KEYS = ("filename", "angles", "distance", "box", "keypoints", "keypoint_visible",
                    "dense_keypoints", "dense_visible", "instance", "split", "occluded",
                    "truncated", "category")
@@ -264,33 +271,45 @@ def _load_chunk(path: Path, expected: int) -> dict[str, np.ndarray] | None:
     return chunk if len(chunk.get("filename", ())) == expected else None
 
 
+def _is_legacy_meta(meta: dict) -> bool:
+    """A meta.json written before the "tool" field (it holds the generation config)."""
+    return isinstance(meta.get("config"), dict) and "format_version" in meta["config"]
+
+
+def _remove_written(root: Path) -> None:
+    """Delete what ``generate`` writes in ``root`` and nothing else (user files stay)."""
+    for sub, pattern in _WRITTEN.items():
+        remove_matching(root / sub if sub else root, pattern)
+
+
 def _prepare_dir(root: Path, wanted: dict[str, Any], overwrite: bool) -> bool:
     """Check ``root`` against the requested config; True when the set is already complete.
 
     Otherwise the directory is ready for (resumed) writing: any old annotation file is
-    gone and meta.json holds ``wanted`` marked incomplete.
+    gone and meta.json holds ``wanted`` marked incomplete. Only an empty or new folder, or
+    one this module made, is written to (``ownership``); ``overwrite`` deletes only the
+    files this module wrote.
     """
     meta_path, ann_path = root / "meta.json", root / "annotations.npz"
-    if meta_path.exists():
-        try:
-            old = json.loads(meta_path.read_text()).get("config")
-        except (OSError, ValueError):
-            old = None
+    meta = read_owned_meta(root, TOOL, legacy=_is_legacy_meta)
+    if meta is not None:
+        old = meta.get("config")
         if old == wanted and ann_path.exists():
             return True  # load_synthetic validates the annotation file itself
         if old != wanted:
             if not overwrite:
                 diff = sorted(k for k in wanted if not isinstance(old, dict)
                               or old.get(k) != wanted[k])
-                raise ValueError(f"{meta_path} was written with other arguments (differ: "
-                                 f"{diff}); pass overwrite=True to regenerate")
-            for sub in ("images", "chunks"):
-                shutil.rmtree(root / sub, ignore_errors=True)
+                err = ConfigError(f"{meta_path} was written with other arguments (differ: "
+                                  f"{diff}); pass --overwrite (overwrite=True) to regenerate")
+                err.fields = diff
+                raise err
+            _remove_written(root)
     if ann_path.exists():
         ann_path.unlink()  # never leave an old annotation next to new images
     (root / "images").mkdir(parents=True, exist_ok=True)
     (root / "chunks").mkdir(exist_ok=True)
-    _write_json_atomic(meta_path, {"config": wanted, "complete": False})
+    _write_json_atomic(meta_path, {"tool": TOOL, "config": wanted, "complete": False})
     return False
 
 
@@ -345,12 +364,13 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     arrays["category"] = np.array(category)
     counts = {s: int(np.sum(arrays["split"] == s)) for s in ALL_SPLITS}
     _write_json_atomic(root / "meta.json", {
-        "config": wanted, "complete": True, "category": category, "image_size": image_size,
+        "tool": TOOL, "config": wanted, "complete": True, "category": category,
+        "image_size": image_size,
         "seed": seed, "num_images": num_images, "num_instances": num_instances,
         "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
         "held_out_styles": list(family.held_out_styles), "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
-    shutil.rmtree(root / "chunks", ignore_errors=True)
+    remove_matching(root / "chunks", _WRITTEN["chunks"])
     return root
 
 

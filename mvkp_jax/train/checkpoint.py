@@ -7,20 +7,71 @@ so a run killed mid-save never leaves a checkpoint that restores as valid.
 
 Layout: ``<workdir>/checkpoints/<stage>/<step>/`` for the last ``keep`` steps and
 ``<workdir>/checkpoints/<stage>_best/<step>/`` for the best one by a validation metric.
+Each step directory also holds ``sha256.json``, the SHA-256 of every file Orbax wrote there;
+a restore verifies it first and names the step whose files changed (a bit flip on disk
+otherwise restores silently with other numbers). Steps saved before checksums existed
+restore unverified.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 from typing import Any, Mapping
 
 import jax
 import orbax.checkpoint as ocp
+from absl import logging
+
+from mvkp_jax.errors import UserError
+
+CHECKSUM_FILE = "sha256.json"
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, incomplete or does not match the expected state."""
+class CheckpointError(UserError, RuntimeError):
+    """A checkpoint is missing, incomplete, corrupt or does not match the expected state."""
+
+
+def _file_digests(step_dir: Path) -> dict[str, str]:
+    """SHA-256 of every file under ``step_dir`` (relative path -> hex), the checksum excluded."""
+    digests = {}
+    for path in sorted(step_dir.rglob("*")):
+        if path.is_file() and path.name != CHECKSUM_FILE:
+            with open(path, "rb") as f:
+                digests[path.relative_to(step_dir).as_posix()] = hashlib.file_digest(
+                    f, "sha256").hexdigest()
+    return digests
+
+
+def write_checksums(step_dir: Path) -> None:
+    """Record the digests of a finished step directory (atomically)."""
+    tmp = step_dir / (CHECKSUM_FILE + ".tmp")
+    tmp.write_text(json.dumps(_file_digests(step_dir), indent=1, sort_keys=True))
+    tmp.replace(step_dir / CHECKSUM_FILE)
+
+
+def verify_checksums(step_dir: Path, step: int) -> None:
+    """Raise ``CheckpointError`` naming ``step`` when a file differs from its recorded digest."""
+    path = step_dir / CHECKSUM_FILE
+    if not path.exists():
+        logging.info("%s has no %s (saved before checksums): restoring unverified", step_dir,
+                     CHECKSUM_FILE)
+        return
+    try:
+        expected = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"checkpoint step {step} ({step_dir}): its {CHECKSUM_FILE} is "
+                              f"unreadable ({err})") from err
+    actual = _file_digests(step_dir)
+    bad = sorted(name for name in set(expected) | set(actual)
+                 if expected.get(name) != actual.get(name))
+    if bad:
+        raise CheckpointError(
+            f"checkpoint step {step} ({step_dir}) fails its checksum: {', '.join(bad[:3])}"
+            f"{' ...' if len(bad) > 3 else ''} changed since it was saved; the checkpoint is "
+            f"corrupt (delete {step_dir} to resume from an earlier step)")
 
 
 def _manager(directory: Path, *, keep: int | None, create: bool = True
@@ -81,6 +132,8 @@ class Checkpointer:
         manager.save(int(step), args=ocp.args.Composite(
             state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(dict(meta))), force=True)
         manager.wait_until_finished()
+        if jax.process_index() == 0:
+            write_checksums(Path(manager.directory) / str(int(step)))
 
     def _open(self, *, best: bool, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
         """(manager, directory, step) of an existing checkpoint (default: the latest)."""
@@ -103,6 +156,7 @@ class Checkpointer:
           CheckpointError: no checkpoint, or one that does not match ``target``.
         """
         manager, directory, step = self._open(best=best, step=step)
+        verify_checksums(directory / str(step), step)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
         try:
             restored = manager.restore(step, args=ocp.args.Composite(

@@ -11,6 +11,8 @@ import ml_collections
 import optax
 from flax import nnx
 
+from mvkp_jax.errors import ConfigError
+from mvkp_jax.train.config_checks import check_known_fields, default_schema
 from mvkp_jax.train.optim import make_optimizer
 from mvkp_jax.train.state import TrainState, create_train_state, with_frozen
 
@@ -68,11 +70,22 @@ def save_config(config: ml_collections.ConfigDict, workdir: str | Path) -> Path:
 
 
 def load_config(workdir: str | Path) -> ml_collections.ConfigDict:
-    """The resolved config of a workdir (``config.json``)."""
+    """The resolved config of a workdir (``config.json``).
+
+    Raises:
+      FileNotFoundError: no config.json. ConfigError: not JSON, or fields the code does not
+        know (``config_checks.default_schema``).
+    """
     path = Path(workdir) / "config.json"
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: not a workdir written by experiments.train")
     try:
-        return ml_collections.ConfigDict(json.loads(path.read_text()))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is not valid JSON ({err})") from err
+        stored = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path} is not valid JSON ({err})") from err
+    if not isinstance(stored, dict):
+        raise ConfigError(f"{path} holds a {type(stored).__name__}, not a config")
+    schema = default_schema()
+    if schema is not None:
+        check_known_fields(stored, schema.to_dict(), source=str(path))
+    return ml_collections.ConfigDict(stored)

@@ -1,0 +1,105 @@
+"""How every entry point ends on a user error: one line on stderr and exit status 2.
+
+    from experiments import cli
+    ...
+    if __name__ == "__main__":
+        cli.run(main)
+
+User errors are bad flags or flag values, unknown config fields, config files that do not
+load, missing or unusable paths, configs or workdirs that do not fit, a workdir in use and
+corrupt checkpoints (``mvkp_jax.errors.UserError``, ``OSError``, ``app.UsageError``). They
+print ``<program>: error: <message>``. Anything else is a bug and keeps its traceback;
+``--verbose`` shows the traceback of a user error too.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+from typing import Callable, NoReturn, Sequence
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from mvkp_jax.errors import UserError
+
+EXIT_USER_ERROR = 2
+USER_ERRORS = (UserError, OSError, app.UsageError, flags.Error)
+
+_VERBOSE = flags.DEFINE_bool("verbose", False,
+                             "Show the traceback of user errors (bad flags, paths, configs).")
+
+
+def _program() -> str:
+    return Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "mvkp_jax"
+
+
+def one_line(err: BaseException) -> str:
+    """The error's message on one line (a KeyError's quotes dropped)."""
+    text = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+    return " ".join(str(text).split()) or type(err).__name__
+
+
+def fail(message: str) -> NoReturn:
+    """Print ``<program>: error: <message>`` on stderr and exit with status 2."""
+    print(f"{_program()}: error: {message}", file=sys.stderr, flush=True)
+    sys.exit(EXIT_USER_ERROR)
+
+
+def _verbose(argv: Sequence[str]) -> bool:
+    return any(a in ("--verbose", "--verbose=true", "--verbose=True") for a in argv)
+
+
+def _unknown_config_field(argv: Sequence[str], err: BaseException) -> NoReturn:
+    bad = [a.split("=")[0] for a in argv[1:] if a.startswith("--config.")]
+    fail(f"unknown config field among {bad} ({one_line(err).strip(chr(34) + chr(39))})")
+
+
+def parse_flags(argv: Sequence[str]) -> list[str]:
+    """absl flag parsing whose failures (unknown flags, bad values, an unknown
+    ``--config.<field>``, a config file that does not load) end as one line."""
+    try:
+        return flags.FLAGS(list(argv))
+    except flags.Error as err:
+        if _verbose(argv):
+            raise
+        fail(one_line(err))
+    except (AttributeError, KeyError) as err:  # ml_collections: an unknown --config.<field>
+        if _verbose(argv):
+            raise
+        _unknown_config_field(argv, err)
+    except (OSError, SyntaxError, ImportError) as err:  # a --config file that does not load
+        if _verbose(argv):
+            raise
+        fail(f"config file does not load: {one_line(err)}")
+
+
+def define_config_file(name: str, default: str, help_string: str, **kwargs):
+    """``config_flags.DEFINE_config_file``. Without ``--<name>=...`` on the command line it
+    applies the ``--<name>.<field>`` overrides to the default file while defining the flag,
+    at import: an unknown field there is one line too."""
+    try:
+        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
+    except (AttributeError, KeyError) as err:
+        if _verbose(sys.argv):
+            raise
+        _unknown_config_field(sys.argv, err)
+
+
+def guard(main: Callable[[list[str]], object]) -> Callable[[list[str]], object]:
+    """``main`` with user errors turned into one line and exit status 2."""
+    @functools.wraps(main)
+    def wrapped(argv):
+        try:
+            return main(argv)
+        except USER_ERRORS as err:
+            if _VERBOSE.value:
+                raise
+            fail(one_line(err))
+    return wrapped
+
+
+def run(main: Callable[[list[str]], object]) -> None:
+    """``absl.app.run`` with one-line user errors (module docstring)."""
+    app.run(guard(main), flags_parser=parse_flags)

@@ -1,0 +1,154 @@
+"""Checks of an experiment config before any work: its values, its field names, and whether
+it may resume a workdir made with another (stored) config.
+
+A resumed run may change only ``RESUMABLE_FIELDS`` (how often it logs, evaluates and
+checkpoints) and may extend ``GROWABLE_FIELDS`` (the step counts; a larger count continues
+the run, with the learning-rate schedule stretched to the new length from the resumed step
+on). Stage 1 may only grow while stage 2 has not started, since stage 2 starts from stage 1's
+final encoder. Every other difference needs a new workdir.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+import ml_collections
+
+from mvkp_jax.errors import ConfigError
+
+METHODS = ("method", "baseline")
+REGIMES = ("N", "D")
+ENCODER_STRIDE_MULTIPLE = 16  # the encoder's pooling chain needs image_size % 16 == 0
+
+RESUMABLE_FIELDS = ("progress", "log_every", "tensorboard", "checkpoint.every",
+                    "checkpoint.keep", "descriptor.eval_every", "pose.eval_every")
+GROWABLE_FIELDS = ("descriptor.steps", "pose.steps")
+# Sub-dicts whose keys are free-form keyword arguments (of a loss or schedule).
+OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
+                 "pose.schedule_kwargs")
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (open sections stay whole, as one value)."""
+    out = {}
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, Mapping) and path not in OPEN_SECTIONS:
+            out.update(flatten(value, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
+def as_json(config: ml_collections.ConfigDict | Mapping) -> dict[str, Any]:
+    """The config as ``config.json`` holds it (tuples read back as lists)."""
+    if isinstance(config, ml_collections.ConfigDict):
+        return json.loads(config.to_json_best_effort(sort_keys=True))
+    return json.loads(json.dumps(dict(config), default=str))
+
+
+def _int(config, path: str, minimum: int, why: str = "") -> str | None:
+    value = config
+    for key in path.split("."):
+        value = value[key]
+    if isinstance(value, bool) or not isinstance(value, int):
+        return f"{path} must be an integer; got {value!r}"
+    if value < minimum:
+        return f"{path} must be >= {minimum}{why}; got {value}"
+    return None
+
+
+def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -> None:
+    """Raise ``ConfigError`` naming every invalid value, before data or training starts."""
+    problems = [_int(config, path, minimum) for path, minimum in [
+        ("descriptor.steps", 1), ("pose.steps", 1), ("descriptor.batch_size", 1),
+        ("pose.batch_size", 1), ("data.image_size", 1),
+        ("model.num_views", 1), ("log_every", 1), ("checkpoint.every", 1),
+        ("checkpoint.keep", 1), ("descriptor.eval_every", 0), ("pose.eval_every", 0),
+        ("data.num_template_renders", 1)]]
+    if config.data.source == "synthetic":
+        problems += [_int(config, f"data.num_{split}", 1) for split in ("train", "val", "test")]
+    size = config.data.image_size
+    if isinstance(size, int) and size > 0 and size % ENCODER_STRIDE_MULTIPLE:
+        problems.append(f"data.image_size must be a multiple of {ENCODER_STRIDE_MULTIPLE} "
+                        f"(the encoder's stride); got {size}")
+    if config.method not in METHODS:
+        problems.append(f"method must be one of {METHODS}; got {config.method!r}")
+    if config.data.regime not in REGIMES:
+        problems.append(f"data.regime must be one of {REGIMES}; got {config.data.regime!r}")
+    for section in ("descriptor", "pose"):
+        lr = config[section].learning_rate
+        if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
+            problems.append(f"{section}.learning_rate must be a number > 0; got {lr!r}")
+    if stages == "descriptor" and config.method != "method":
+        problems.append("stages='descriptor' needs method='method' (the baseline has no "
+                        "descriptor stage)")
+    problems = [p for p in problems if p]
+    if problems:
+        raise ConfigError("invalid config: " + "; ".join(problems))
+
+
+def check_known_fields(stored: Mapping[str, Any], schema: Mapping[str, Any], *,
+                       source: str) -> None:
+    """Raise ``ConfigError`` listing the fields of ``stored`` that ``schema`` lacks."""
+    known = flatten(schema)
+    prefixes = {p.rsplit(".", 1)[0] for p in known if "." in p}
+    unknown = [p for p in flatten(stored) if p not in known and p not in prefixes]
+    if unknown:
+        raise ConfigError(f"{source} has unknown config field(s) {sorted(unknown)}: it was "
+                          "written by another version or edited by hand")
+
+
+def default_schema() -> ml_collections.ConfigDict | None:
+    """Every config field the code reads (``experiments/configs/default.py``), or None when
+    the experiments package is not importable (then field names go unchecked)."""
+    try:
+        from experiments.configs import default
+    except ImportError:
+        return None
+    return default.get_config()
+
+
+def _describe(path: str, old: Any, new: Any) -> str:
+    return f"{path}: {old!r} -> {new!r}"
+
+
+def resume_differences(stored: Mapping[str, Any], config: ml_collections.ConfigDict, *,
+                       workdir: Path) -> list[str]:
+    """The differences of ``config`` from a workdir's stored config that forbid resuming."""
+    old, new = flatten(as_json(stored)), flatten(as_json(config))
+    missing = object()
+    differences = []
+    for path in sorted(set(old) | set(new)):
+        a, b = old.get(path, missing), new.get(path, missing)
+        if a == b or path in RESUMABLE_FIELDS:
+            continue
+        if path in GROWABLE_FIELDS and isinstance(a, int) and isinstance(b, int) and b > a:
+            pose_started = (workdir / "checkpoints" / "pose").exists()
+            if path == "descriptor.steps" and pose_started and new.get("method") == "method":
+                differences.append(_describe(path, a, b) + " (stage 2 has started from the "
+                                   "old stage 1)")
+            continue
+        differences.append(_describe(path, "<absent>" if a is missing else a,
+                                     "<absent>" if b is missing else b))
+    return differences
+
+
+def check_resume(config: ml_collections.ConfigDict, workdir: Path) -> None:
+    """Raise ``ConfigError`` when ``workdir`` holds a config.json that ``config`` may not
+    resume (module docstring); nothing is written either way."""
+    path = workdir / "config.json"
+    if not path.exists():
+        return
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{path} is unreadable ({err}): use a new workdir") from err
+    differences = resume_differences(stored, config, workdir=workdir)
+    if differences:
+        raise ConfigError(
+            f"{workdir} was made with another config ({'; '.join(differences)}): use a new "
+            f"workdir (a resumed run may only change {', '.join(RESUMABLE_FIELDS)} and "
+            f"increase {', '.join(GROWABLE_FIELDS)})")
