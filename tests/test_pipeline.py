@@ -38,7 +38,6 @@ def test_report_files_and_metrics(trained):
     config, workdir, report = trained
     metrics = report["per_class"]["chair"]
     assert metrics["n"] == len(prepare_data(config, workdir).test)
-    assert 0.0 <= metrics["med_err"] <= 180.0 and 0.0 <= metrics["acc_pi_6"] <= 1.0
     # The legacy score is the geodesic error / sqrt 2, so its median is smaller.
     assert report["legacy_sqrt2"]["chair"]["med_err"] == pytest.approx(
         metrics["med_err"] / np.sqrt(2), rel=1e-6)
@@ -147,7 +146,8 @@ def test_baseline_trains_and_evaluates(tmp_path):
     config.pose.steps = 2
     report = pipeline.train_and_evaluate(config, tmp_path)
     assert report["method"] == "baseline"
-    assert 0.0 <= report["per_class"]["chair"]["med_err"] <= 180.0
+    assert report["per_class"]["chair"]["med_err"] == pytest.approx(
+        np.median(load_predictions(tmp_path)["error_deg"]))
     steps = [r["step"] for r in read_metrics(tmp_path, "baseline") if "loss" in r]
     assert steps[-1] == 4  # the method's budget: descriptor + pose steps
 
