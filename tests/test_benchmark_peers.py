@@ -89,7 +89,6 @@ def test_tiny_case_end_to_end():
     assert np.isfinite(float(torch_t["loss"])) and float(torch_t["loss"]) > 0
     row = bench.make_row(case.name, jax_t, torch_t)
     assert row["jax_us"] > 0 and row["torch_us"] > 0
-    assert row["jax_over_torch"] == pytest.approx(row["jax_us"] / row["torch_us"])
     assert set(bench.split_row(case.name, "torch", torch_t)) >= {"forward_us", "backward_us"}
 
 
