@@ -98,6 +98,49 @@ def load_predictions(workdir: str | Path, split: str = "test") -> dict[str, np.n
         return {k: f[k] for k in f.files}
 
 
+def shifted_split_report(data, predict, test_metrics: dict, out_dir: Path
+                         ) -> tuple[dict[str, Any], str]:
+    """Score the shifted test splits a synthetic set has (``ExperimentData.extra``:
+    ``test_ood``, held-out styles; ``test_appearance``, held-out appearance) beside the
+    in-family test split.
+
+    Args:
+      predict: images (B, H, W, 3) -> (predicted angles (B, 3) degrees, confidence (B,)).
+      test_metrics: ``viewpoint_metrics`` of the in-family test split.
+    Returns:
+      per split its metrics plus ``acc_pi_6_ratio`` (its Acc_pi/6 over the test split's),
+      and a markdown table; ({}, "") when the data has no shifted split. Writes
+      ``<split>_predictions.npz`` for each.
+    """
+    extra = getattr(data, "extra", None) or {}
+    scored: dict[str, Any] = {}
+    for name in extra:
+        arrays = data.split_arrays(name)
+        if not len(arrays["image"]):
+            continue
+        pred, conf = predict(arrays["image"])
+        errors = pose_errors_deg(pred, arrays["angles"])
+        m = viewpoint_metrics(errors)
+        if errors.size > 1:
+            m["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
+        base = test_metrics["acc_pi_6"]
+        m["acc_pi_6_ratio"] = float(m["acc_pi_6"] / base) if base > 0 else None
+        np.savez(out_dir / PREDICTIONS_FILE.format(split=name), predicted=pred,
+                 true=arrays["angles"], error_deg=errors, confidence=conf)
+        scored[name] = m
+    if not scored:
+        return {}, ""
+    rows = ["| split | n | MedErr (deg) | Acc_pi/6 | Acc_pi/6 / in-family |",
+            "|---|---|---|---|---|",
+            f"| test (in-family) | {test_metrics['n']} | {test_metrics['med_err']:.2f} | "
+            f"{test_metrics['acc_pi_6']:.3f} | 1 |"]
+    for name, m in scored.items():
+        ratio = "n/a" if m["acc_pi_6_ratio"] is None else f"{m['acc_pi_6_ratio']:.3f}"
+        rows.append(f"| {name} | {m['n']} | {m['med_err']:.2f} | {m['acc_pi_6']:.3f} | {ratio} |")
+    return scored, ("\nShifted test splits (test_ood: held-out styles; test_appearance: "
+                    "held-out textures, lights and photographs):\n\n" + "\n".join(rows) + "\n")
+
+
 def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> dict[str, Any]:
     """Score a trained workdir on ``split``; writes and returns the report."""
     from mvkp_jax.data.sources import prepare_data
@@ -144,6 +187,16 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test", data=None) -> 
         "mean_confidence": float(np.mean(conf)),
         "plots": [str(p.relative_to(workdir)) for p in plot_paths],
     }
+    if split == "test":  # the shifted test splits beside the in-family one (issue 19)
+        def predict(batch):
+            if config.method == "baseline":
+                return _baseline_predictions(workdir, config, batch)
+            return _method_predictions(workdir, batch)[:2]
+
+        shifted, lines = shifted_split_report(data, predict, metrics, out_dir)
+        if shifted:
+            report["shifted_splits"] = shifted
+            markdown += lines
     (out_dir / "report.json").write_text(json.dumps(report, indent=2))
     (out_dir / "report.md").write_text(markdown)
     report["markdown"] = markdown

@@ -1,6 +1,7 @@
 """Procedural beds: a frame on block legs (or a platform to the floor), a rounded
 mattress with optional pillows, headboards (panel, arched, upholstered, slatted with
-posts) and optional footboards.
+posts; slatted is the held-out style), optional footboards or foot posts, and four-poster
+beds (tall corner posts whose tops are the bedpost keypoints, maybe a canopy frame).
 
 Working units are metres; floor at y = 0, the headboard at the back (-x), width along z.
 Keypoints (METHOD.md section 4, left = +z): 0 frame_back1 (back-left, floor), 1
@@ -64,6 +65,9 @@ def sample_params(rng: np.random.Generator, held_out: bool | None = None
         "frame_material": frame_mat, "frame_color": frame.tolist(),
         "mattress_color": materials.random_color(rng, "fabric").tolist(),
         "head_color": head.tolist(), "pillow_color": materials.random_color(rng, "fabric").tolist(),
+        # Four-poster: tall corner posts (the bedpost tops are their tops), maybe a canopy.
+        "four_poster": bool(rng.random() < 0.15), "post_height": u(1.6, 2.2),
+        "canopy": bool(rng.random() < 0.6),
     }
 
 
@@ -137,8 +141,17 @@ def build(p: dict[str, Any]) -> ShapeInstance:
     head, head_pts = _headboard(p, xb, head_top, zo)
     out += head
     foot_style = p["foot_style"]
+    poster = bool(p.get("four_poster")) and p["post_height"] > head_top + 0.1
+    if poster:
+        foot_style, ph, post = "posts", p["post_height"], 0.08
+        for sz in (1, -1):
+            z0, z1 = sorted((sz * zo, sz * (zo - post)))
+            out.append(parts.box([xb, 0.0, z0], [xb + post, ph, z1], p["frame_color"], rng))
+        head_pts = head_pts.copy()
+        head_pts[0] = [xb, ph, zo]  # the post's outer rear top corner
     if foot_style != "none":
-        ftop = frame_top + p["foot_height"] if foot_style == "panel" else m_top + 0.1
+        ftop = (frame_top + p["foot_height"] if foot_style == "panel" else
+                p["post_height"] if poster else m_top + 0.1)
         tf = 0.05
         if foot_style == "panel":
             out.append(parts.box([xf - 0.002, 0.0, -zo], [xf + tf, ftop, zo], p["frame_color"],
@@ -150,6 +163,13 @@ def build(p: dict[str, Any]) -> ShapeInstance:
                                      [xf + tf, ftop, max(z0, z0 - sz * 0.08)],
                                      p["frame_color"], rng))
         x_front = xf + tf
+        if poster and p["canopy"]:  # rails joining the post tops
+            ph, c = p["post_height"], p["frame_color"]
+            for sz in (1, -1):
+                z0, z1 = sorted((sz * zo, sz * (zo - 0.06)))
+                out.append(parts.box([xb, ph - 0.06, z0], [x_front, ph, z1], c, rng))
+            for x0, x1 in ((xb, xb + 0.06), (x_front - 0.06, x_front)):
+                out.append(parts.box([x0, ph - 0.06, -zo], [x1, ph, zo], c, rng))
     else:
         x_front = xf
     kp = []
