@@ -103,6 +103,9 @@ class Renderer:
                                            self.intrinsics.cy, znear=znear, zfar=zfar)
         self._camera = self._scene.add(camera, pose=np.eye(4))
         self._mesh_node: pyrender.Node | None = None
+        # The last few meshes stay in the scene (hidden unless drawn) so that alternating
+        # between them (a textured pass and its part-id pass) does not re-upload them.
+        self._resident: dict[int, pyrender.Node] = {}
         self._key_light = pyrender.Node(
             light=pyrender.DirectionalLight(color=np.ones(3), intensity=3.0), matrix=np.eye(4))
         self._light_nodes: list[pyrender.Node] = []
@@ -149,11 +152,17 @@ class Renderer:
 
     def _set_mesh(self, mesh) -> None:
         pm = self._pyrender_mesh(mesh)
-        if self._mesh_node is not None and self._mesh_node.mesh is pm:
-            return
-        if self._mesh_node is not None:
-            self._scene.remove_node(self._mesh_node)
-        self._mesh_node = self._scene.add(pm)
+        node = self._resident.pop(id(pm), None)
+        if node is None or node.mesh is not pm:
+            if node is not None:
+                self._scene.remove_node(node)
+            node = self._scene.add(pm)
+        self._resident[id(pm)] = node  # most recent last
+        while len(self._resident) > 2:
+            self._scene.remove_node(self._resident.pop(next(iter(self._resident))))
+        for other in self._resident.values():
+            other.mesh.is_visible = other is node
+        self._mesh_node = node
 
     def _set_lights(self, lights: list[Light] | None, camera_pose: np.ndarray) -> None:
         if lights is None and self._light_nodes == [self._key_light]:
@@ -206,6 +215,8 @@ class Renderer:
         self._scene.ambient_light = np.full(3, float(ambient))
         flags = pyrender.RenderFlags.FLAT if flat else pyrender.RenderFlags.NONE
         color, depth = self._gl.render(self._scene, flags=flags)
+        for node in self._resident.values():  # callers' meshes are left visible
+            node.mesh.is_visible = True
         return RenderOutput(np.ascontiguousarray(color[..., :3]), depth, depth > 0)
 
     def close(self) -> None:
