@@ -58,10 +58,14 @@ def write_summary(root: Path, ablation: str, config, results: dict, workdirs: di
         {"metrics": results, f"minus {names[0]}": differences}, indent=2))
     if ablation == "views":
         xs = [int(n.split("=")[1]) for n in names]
+        ci = [results[n].get("ci95", {}) for n in names]  # 95% bootstrap intervals
         plots.plot_metric_vs(xs, {"MedErr (deg)": [results[n]["med_err"] for n in names],
                                   "Acc_pi/6": [results[n]["acc_pi_6"] for n in names]},
                              root / "views.png", xlabel="m (template views)",
-                             title=f"{config.category}: accuracy vs number of views")
+                             title=f"{config.category}: accuracy vs number of views "
+                                   "(95% bootstrap intervals)",
+                             intervals={"MedErr (deg)": [c.get("med_err") for c in ci],
+                                        "Acc_pi/6": [c.get("acc_pi_6") for c in ci]})
     plots.plot_acc_curves({n: results[n]["acc_curve"] for n in names},
                           root / "acc_theta.png", title=f"{ablation} ablation")
     return table

@@ -1,16 +1,24 @@
-"""Pose estimation for new images from a trained workdir.
+"""Pose estimation for new images from any trained workdir (the method or the baseline).
 
     >>> est = PoseEstimator.from_checkpoint("runs/demo")
     >>> result = est.predict(crops)            # (B, H, W, 3) uint8 or float in [0, 1]
     >>> result["azimuth"], result["confidence"]
+    >>> est.predict_files(["a.png", "b.jpg"], boxes={"b.jpg": [10, 20, 200, 220]})
 
-The m template views (``<workdir>/templates.npz``, written at training time) and their keypoint
-descriptors are computed once in ``from_checkpoint`` and cached: ``predict`` runs only the
-encoder on the query, the correspondence maps and the pose network.
+``restore_model`` is the one restore path: evaluation and inference both use it. For the
+method, the m template views (``<workdir>/templates.npz``, written at training time) and their
+keypoint descriptors are computed once in ``from_checkpoint`` and cached: ``predict`` runs
+only the encoder on the query, the correspondence maps and the pose network. The baseline
+needs no templates.
+
+``confidence`` is P(geodesic error < pi/6), calibrated on the validation split (see
+``mvkp_jax.calibration``); where the workdir has no ``calibration.json`` (or one fitted for
+another checkpoint) it is the raw score and ``calibrated`` is False.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +26,18 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from absl import logging
 from flax import nnx
 
-from mvkp_jax import correspondence, preprocess
-from mvkp_jax.decoding import decode_angles
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, pose_bins
+from mvkp_jax import correspondence, image_files, preprocess, runtime
+from mvkp_jax.calibration import THRESHOLD_DEG, PlattCalibration
+from mvkp_jax.decoding import decode_angles, pose_score
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
 from mvkp_jax.train import checkpoint as ckpt
 from mvkp_jax.train.experiment_state import abstract_train_state, load_config
+
+OUTPUT_KEYS = ("azimuth", "elevation", "tilt", "confidence", "raw_confidence", "calibrated")
+STAGE_OF_METHOD = {"method": "pose", "baseline": "baseline"}
 
 
 def load_template_views(workdir: str | Path) -> dict[str, np.ndarray]:
@@ -40,114 +53,266 @@ def load_template_views(workdir: str | Path) -> dict[str, np.ndarray]:
         raise ckpt.CheckpointError(f"{path} is unreadable ({err})") from err
 
 
+def restore_model(workdir: str | Path, *, best: bool = True
+                  ) -> tuple[ml_collections.ConfigDict, nnx.Module, dict[str, Any]]:
+    """The trained pose model of a workdir, whichever kind its ``config.json`` records.
+
+    Returns:
+      (config, model, checkpoint) where model is a ``CorrespondencePoseModel`` (method) or a
+      ``ViewpointBaseline`` (baseline), in eval mode, and checkpoint is
+      {"stage", "step", "best"} of what was restored (the best by validation MedErr if
+      ``best`` and one exists, else the latest).
+    Raises:
+      FileNotFoundError: no ``config.json``.
+      CheckpointError: no checkpoint of the model's stage, or one that does not restore.
+    """
+    workdir = Path(workdir)
+    config = load_config(workdir)
+    method = str(config.get("method", "method"))
+    if method not in STAGE_OF_METHOD:
+        raise ValueError(f"{workdir / 'config.json'}: unknown method {method!r}; valid: "
+                         f"{tuple(STAGE_OF_METHOD)}")
+    stage = STAGE_OF_METHOD[method]
+    checkpointer = ckpt.Checkpointer(workdir, stage)
+    has_last = checkpointer.directory.exists() and checkpointer.latest_step() is not None
+    if not has_last and not checkpointer.best_directory.exists():
+        raise ckpt.CheckpointError(
+            f"{workdir} holds no trained pose model: no checkpoint under checkpoints/{stage} "
+            f"(config.method={method!r}); train it with python -m experiments.train")
+    model_cls = ViewpointBaseline if method == "baseline" else CorrespondencePoseModel
+    # Shapes only: the restore overwrites every value, so nothing is initialised (or compiled).
+    model = nnx.eval_shape(lambda: model_cls(config, rngs=nnx.Rngs(0)))
+    use_best = best and checkpointer.best_directory.exists()
+    state, meta = checkpointer.restore(abstract_train_state(config, model, stage),
+                                       best=use_best)
+    graphdef, _, _ = nnx.split(model, nnx.Param, ...)
+    model = nnx.merge(graphdef, state.params, state.rest)
+    model.eval()
+    return config, model, {"stage": stage, "step": int(meta.get("step", state.step)),
+                           "best": bool(use_best)}
+
+
 class PoseEstimator:
-    """A trained model with cached template descriptors.
+    """A trained model ready to predict: the method (with cached template descriptors) or
+    the baseline.
 
     Args:
       config: the experiment config.
-      model: the trained ``CorrespondencePoseModel``.
-      templates: ``load_template_views`` output.
-      decode: "soft" or "argmax" angle decoding.
+      model: a trained ``CorrespondencePoseModel`` or ``ViewpointBaseline``.
+      templates: ``load_template_views`` output (the method only).
+      decode: "soft" or "argmax" angle decoding (default: the config's).
+      calibration: maps raw scores to P(error < pi/6); None gives the raw score.
     """
 
-    def __init__(self, config: ml_collections.ConfigDict, model: CorrespondencePoseModel,
-                 templates: dict[str, np.ndarray], *, decode: str | None = None):
+    def __init__(self, config: ml_collections.ConfigDict, model: nnx.Module,
+                 templates: Mapping[str, np.ndarray] | None = None, *,
+                 decode: str | None = None, calibration: PlattCalibration | None = None):
         self.config = config
         self.bins = pose_bins(config)
         self.image_size = int(config.data.image_size)
         self.decode = decode or str(config.pose.decode)
         self.workdir: Path | None = None
+        self.checkpoint: dict[str, Any] = {}
+        self.calibration = calibration
+        self.method = "baseline" if isinstance(model, ViewpointBaseline) else "method"
         model.eval()
-        graphdef, state = nnx.split(model)
-        self._graphdef, self._state = graphdef, state
-        images = jnp.asarray(templates["image"], jnp.float32)
-        keypoints = jnp.asarray(templates["keypoints"], jnp.float32)
-        self._template_fn = jax.jit(self._template_descriptors)  # compiled once, reused
-        self.template_desc = self._template_fn(state, images, keypoints)
-        correspondence.check_finite("template descriptors", self.template_desc)
+        self._graphdef, self._state = nnx.split(model)
+        self.template_desc = None
+        if self.method == "method":
+            if templates is None:
+                raise ValueError("the method's PoseEstimator needs the template views")
+            images = jnp.asarray(templates["image"], jnp.float32)
+            keypoints = jnp.asarray(templates["keypoints"], jnp.float32)
+            self._template_fn = jax.jit(self._template_descriptors)  # compiled once, reused
+            self.template_desc = self._template_fn(self._state, images, keypoints)
+            correspondence.check_finite("template descriptors", self.template_desc)
         self._predict = jax.jit(self._logits)
+        self._decode_fn = jax.jit(self._angles_and_score, static_argnums=3)
 
     @property
-    def model(self) -> CorrespondencePoseModel:
+    def model(self) -> nnx.Module:
         """The trained model (a fresh merge of the cached state)."""
         return nnx.merge(self._graphdef, self._state)
+
+    @property
+    def half_width(self) -> float:
+        """Window of the raw score (degrees): the calibration's, else pi/6."""
+        return self.calibration.half_width_deg if self.calibration else THRESHOLD_DEG
 
     def _template_descriptors(self, state, images, keypoints):
         return nnx.merge(self._graphdef, state).template_descriptors(images, keypoints)
 
     def _logits(self, state, images, template_desc):
         model = nnx.merge(self._graphdef, state)
-        return model(images, template_desc)
+        return model(images) if template_desc is None else model(images, template_desc)
+
+    def _angles_and_score(self, state, images, template_desc, half_width):
+        logits = self._logits(state, images, template_desc)
+        angles, _ = decode_angles(logits, self.bins, method=self.decode)
+        return angles, pose_score(logits, self.bins, angles, half_width=half_width)
 
     def logits_fn(self, images: jax.Array) -> dict[str, jax.Array]:
-        """images (B, H, W, 3) float in [0, 1] -> logits, with the cached template descriptors."""
+        """images (B, H, W, 3) float in [0, 1] -> logits (with the cached template
+        descriptors for the method)."""
         return self._predict(self._state, images, self.template_desc)
 
     def logits_uncached(self, images: jax.Array, template_images: jax.Array,
                         template_keypoints: jax.Array) -> dict[str, jax.Array]:
         """Same as ``logits_fn`` but recomputing the template descriptors (for benchmarks)."""
+        if self.method != "method":
+            raise ValueError("the baseline has no template descriptors")
         desc = self._template_fn(self._state, template_images, template_keypoints)
         return self._predict(self._state, images, desc)
 
     @classmethod
     def from_checkpoint(cls, workdir: str | Path, *, best: bool = True,
-                        decode: str | None = None) -> "PoseEstimator":
-        """Load ``<workdir>``'s stage-2 checkpoint (the best by validation MedErr if present)."""
+                        decode: str | None = None,
+                        compilation_cache: bool = True) -> PoseEstimator:
+        """Load ``<workdir>``'s trained model (the best by validation MedErr if present).
+
+        Serves both kinds of workdir ``experiments.train`` writes: the method (stage-2
+        checkpoint plus templates) and the baseline. ``compilation_cache`` turns on JAX's
+        persistent compilation cache (``runtime.enable_compilation_cache``) unless the
+        process already has one, so a second process starts in seconds.
+        """
+        if compilation_cache and not jax.config.jax_compilation_cache_dir:
+            runtime.enable_compilation_cache()
         workdir = Path(workdir)
-        config = load_config(workdir)
-        model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
-        checkpointer = ckpt.Checkpointer(workdir, "pose")
-        use_best = best and checkpointer.best_directory.exists()
-        target = abstract_train_state(config, model, stage="pose")
-        state, _ = checkpointer.restore(target, best=use_best)
-        graphdef, _, _ = nnx.split(model, nnx.Param, ...)
-        model = nnx.merge(graphdef, state.params, state.rest)
-        estimator = cls(config, model, load_template_views(workdir), decode=decode)
+        config, model, checkpoint = restore_model(workdir, best=best)
+        templates = load_template_views(workdir) if isinstance(
+            model, CorrespondencePoseModel) else None
+        calibration = PlattCalibration.load(workdir)
+        if calibration is not None and calibration.checkpoint != checkpoint:
+            logging.warning("%s was fitted for checkpoint %s, not the restored %s: "
+                            "confidence is the raw score (re-run experiments.evaluate to "
+                            "refit)", workdir / "calibration.json", calibration.checkpoint,
+                            checkpoint)
+            calibration = None
+        estimator = cls(config, model, templates, decode=decode, calibration=calibration)
         estimator.workdir = workdir
+        estimator.checkpoint = checkpoint
         return estimator
 
+    def _prepare_one(self, image: Any, name: str) -> np.ndarray:
+        img = np.asarray(image)
+        if img.ndim not in (2, 3):
+            raise ValueError(f"{name} must be (H, W, 3); got shape {img.shape}")
+        img = preprocess.to_float_image(img)
+        image_files.check_image_side(*img.shape[:2], name)
+        finite = img[np.isfinite(img)]
+        # A 0-255 float image would otherwise be predicted silently as a saturated one.
+        if finite.size and (finite.min() < -1e-3 or finite.max() > 1 + 1e-3):
+            raise ValueError(f"{name}: float images must be in [0, 1]; got values in "
+                             f"[{finite.min():g}, {finite.max():g}] (pass uint8 for 0-255)")
+        if img.shape[:2] != (self.image_size, self.image_size):
+            h, w = img.shape[:2]
+            img, _, _ = preprocess.crop_and_resize(img, (0, 0, w, h), self.image_size)
+        return img
+
     def prepare(self, images: Any) -> np.ndarray:
-        """(B, H, W, 3) or (H, W, 3) uint8 / float crops -> (B, S, S, 3) float32 in [0, 1].
+        """(B, H, W, 3), or one (H, W, 3) / (H, W) image, uint8 / float, NumPy or JAX, or a
+        list of crops -> (B, S, S, 3) float32 in [0, 1].
 
         Crops that are not S x S (S = the trained input size) are resized, long side to S,
-        with zero padding, as in training. Float crops must already be in [0, 1].
+        with zero padding, as in training. Float crops must already be in [0, 1]. A crop
+        whose shorter side is below ``image_files.MIN_IMAGE_SIDE`` is refused.
         """
-        if isinstance(images, np.ndarray) and images.ndim == 3:
+        if isinstance(images, (np.ndarray, jax.Array)) and images.ndim in (2, 3):
             images = images[None]
-        out = []
-        for i, image in enumerate(images):
-            img = np.asarray(image)
-            if img.ndim not in (2, 3):
-                raise ValueError(f"image {i} must be (H, W, 3); got shape {img.shape}")
-            img = preprocess.to_float_image(img)
-            finite = img[np.isfinite(img)]
-            # A 0-255 float image would otherwise be predicted silently as a saturated one.
-            if finite.size and (finite.min() < -1e-3 or finite.max() > 1 + 1e-3):
-                raise ValueError(f"image {i}: float images must be in [0, 1]; got values in "
-                                 f"[{finite.min():g}, {finite.max():g}] (pass uint8 for 0-255)")
-            if img.shape[:2] != (self.image_size, self.image_size):
-                h, w = img.shape[:2]
-                img, _, _ = preprocess.crop_and_resize(img, (0, 0, w, h), self.image_size)
-            out.append(img)
+        out = [self._prepare_one(image, f"image {i}") for i, image in enumerate(images)]
         if not out:
             raise ValueError("predict needs at least one image")
         batch = np.stack(out).astype(np.float32)
         correspondence.check_finite("images", batch)
         return batch
 
-    def predict(self, images: Any) -> dict[str, np.ndarray]:
+    def _run(self, batch: np.ndarray, batch_size: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """Angles (B, 3) and raw scores (B,) of prepared crops, in chunks of ``batch_size``
+        (the last padded, so one compilation serves every chunk); None: one pass."""
+        size = batch_size or len(batch)
+        if size <= 0:
+            raise ValueError(f"batch_size must be positive; got {batch_size}")
+        angles, scores = [], []
+        for start in range(0, len(batch), size):
+            chunk = batch[start:start + size]
+            n = len(chunk)
+            if n < size:
+                chunk = np.concatenate([chunk, np.repeat(chunk[-1:], size - n, 0)])
+            a, s = self._decode_fn(self._state, jnp.asarray(chunk), self.template_desc,
+                                   float(self.half_width))
+            angles.append(np.asarray(a)[:n])
+            scores.append(np.asarray(s)[:n])
+        return np.concatenate(angles), np.concatenate(scores)
+
+    def _outputs(self, angles: np.ndarray, raw: np.ndarray) -> dict[str, np.ndarray]:
+        conf = self.calibration(raw) if self.calibration is not None else raw
+        return {"azimuth": angles[:, 0], "elevation": angles[:, 1], "tilt": angles[:, 2],
+                "confidence": np.asarray(conf, np.float64),
+                "raw_confidence": np.asarray(raw, np.float64),
+                "calibrated": np.full(len(raw), self.calibration is not None)}
+
+    def predict(self, images: Any, *, batch_size: int | None = None) -> dict[str, np.ndarray]:
         """Viewpoints of object crops.
 
         Args:
-          images: (B, H, W, 3) uint8 or float in [0, 1] (or a list of (H, W, 3) crops).
+          images: (B, H, W, 3) uint8 or float in [0, 1], one (H, W, 3) image, or a list of
+            (H, W, 3) crops; NumPy or JAX.
+          batch_size: run in padded chunks of this size (one compilation for any B);
+            default one pass over all B.
         Returns:
-          {"azimuth", "elevation", "tilt"}: (B,) degrees in the Pascal3D+ convention of
-          ``mvkp_jax.geometry``; "confidence": (B,) the probability of the predicted bins.
+          (B,) arrays: "azimuth", "elevation", "tilt" degrees in the Pascal3D+ convention of
+          ``mvkp_jax.geometry``; "confidence" P(geodesic error < pi/6) calibrated on the
+          validation split; "raw_confidence" the uncalibrated ``decoding.pose_score``;
+          "calibrated" (bool) whether "confidence" is calibrated (False: it is the raw score).
         """
-        batch = self.prepare(images)
-        angles, confidence = decode_angles(self.logits_fn(jnp.asarray(batch)), self.bins,
-                                           method=self.decode)
-        angles = np.asarray(angles)
-        return {"azimuth": angles[:, 0], "elevation": angles[:, 1], "tilt": angles[:, 2],
-                "confidence": np.asarray(confidence)}
+        return self._outputs(*self._run(self.prepare(images), batch_size))
 
+    def predict_files(self, paths: Sequence[str | Path],
+                      boxes: Mapping[str, Sequence[float]] | None = None, *,
+                      batch_size: int = 8,
+                      on_error: Callable[[str, Exception], None] | None = None
+                      ) -> dict[str, Any]:
+        """Viewpoints of image files, decoded and cropped one at a time.
+
+        Args:
+          paths: image files (anything OpenCV decodes: PNG, JPEG, TIFF, ...).
+          boxes: maps a path (as given) or a file name to [x1, y1, x2, y2] pixels; that
+            image is cropped to its box first, with the training preprocessing.
+          batch_size: images per forward pass (the last batch is padded).
+          on_error: called with (path, error) for an image that cannot be used, which is
+            then skipped; None raises ``image_files.ImageError`` naming the file.
+        Returns:
+          ``predict``'s keys for the images predicted, in input order, plus "image": their
+          paths (str).
+        """
+        if batch_size <= 0:
+            raise ValueError(f"batch_size must be positive; got {batch_size}")
+        boxes = boxes or {}
+        done: list[str] = []
+        angles, raws = [np.zeros((0, 3), np.float32)], [np.zeros(0, np.float32)]
+        crops: list[np.ndarray] = []
+
+        def flush():
+            if crops:
+                a, s = self._run(np.stack(crops), batch_size)
+                angles.append(a)
+                raws.append(s)
+                crops.clear()
+
+        for path in map(str, paths):
+            box = boxes.get(path, boxes.get(Path(path).name))
+            try:
+                crop = image_files.load_crop(path, box, self.image_size)
+            except (image_files.ImageError, ValueError, OSError) as err:
+                if on_error is None:
+                    if isinstance(err, image_files.ImageError):
+                        raise
+                    raise image_files.ImageError(f"{path}: {err}") from err
+                on_error(path, err)
+                continue
+            crops.append(crop)
+            done.append(path)
+            if len(crops) == batch_size:
+                flush()
+        flush()
+        return {"image": done, **self._outputs(np.concatenate(angles), np.concatenate(raws))}

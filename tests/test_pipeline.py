@@ -71,7 +71,8 @@ def test_estimator_predicts_what_evaluation_scored(trained):
     estimator = PoseEstimator.from_checkpoint(workdir)
     images = prepare_data(config, workdir).split_arrays("test")["image"][:3]
     result = estimator.predict(images)
-    assert set(result) == {"azimuth", "elevation", "tilt", "confidence"}
+    assert set(result) == {"azimuth", "elevation", "tilt", "confidence", "raw_confidence",
+                           "calibrated"}
     assert np.all((result["azimuth"] >= 0) & (result["azimuth"] < 360))
     assert np.all((result["confidence"] > 0) & (result["confidence"] <= 1))
     # uint8 input gives the same answer as the float image it came from.
@@ -103,7 +104,8 @@ def test_predict_cli_skips_undecodable_images(trained, tmp_path):
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert [Path(r["image"]).name for r in lines] == ["crop0.png", "crop1.png"]
     for r in lines:
-        assert set(r) == {"image", "azimuth", "elevation", "tilt", "confidence"}
+        assert set(r) == {"image", "azimuth", "elevation", "tilt", "confidence",
+                          "raw_confidence", "calibrated"}
     # PNG round trip is lossless up to uint8 quantisation: same answer as in memory.
     direct = estimator.predict(images)
     np.testing.assert_allclose([r["azimuth"] for r in lines], direct["azimuth"], atol=1e-2)

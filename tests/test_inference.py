@@ -1,0 +1,140 @@
+"""PoseEstimator on both kinds of workdir: one restore path, predict_files, the confidence."""
+
+import json
+import shutil
+
+import cv2
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.configs import smoke
+from mvkp_jax import image_files, pipeline
+from mvkp_jax.calibration import CALIBRATION_FILE
+from mvkp_jax.data.sources import prepare_data
+from mvkp_jax.evaluation import load_predictions
+from mvkp_jax.inference import OUTPUT_KEYS, PoseEstimator
+from mvkp_jax.train.checkpoint import CheckpointError
+
+
+@pytest.fixture(scope="module")
+def workdirs(tmp_path_factory):
+    """Trained and evaluated smoke workdirs: {"method": path, "baseline": path}."""
+    out = {}
+    for method in ("method", "baseline"):
+        config = smoke.get_config()
+        config.method = method
+        if method == "baseline":
+            config.descriptor.steps = config.pose.steps = 2
+        out[method] = tmp_path_factory.mktemp(method)
+        pipeline.train_and_evaluate(config, out[method])
+    return out
+
+
+def _test_images(workdir):
+    config = PoseEstimator.from_checkpoint(workdir).config
+    return prepare_data(config, workdir).split_arrays("test")["image"]
+
+
+@pytest.mark.parametrize("method", ["method", "baseline"])
+def test_estimator_equals_what_evaluation_saved(workdirs, method):
+    workdir = workdirs[method]
+    estimator = PoseEstimator.from_checkpoint(workdir)
+    assert estimator.method == method
+    assert (estimator.template_desc is None) == (method == "baseline")
+    saved = load_predictions(workdir)
+    out = estimator.predict(_test_images(workdir))
+    assert set(out) == set(OUTPUT_KEYS)
+    pred = np.stack([out["azimuth"], out["elevation"], out["tilt"]], -1)
+    np.testing.assert_allclose(pred, saved["predicted"], atol=1e-3)
+    np.testing.assert_allclose(out["confidence"], saved["confidence"], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(out["raw_confidence"], saved["raw_confidence"], rtol=1e-4,
+                               atol=1e-6)
+    # Evaluation calibrated the confidence on val for exactly this checkpoint.
+    assert out["calibrated"].all()
+    recorded = json.loads((workdir / CALIBRATION_FILE).read_text())
+    assert recorded["checkpoint"] == estimator.checkpoint
+    assert recorded["checkpoint"]["stage"] == {"method": "pose", "baseline": "baseline"}[method]
+    report = json.loads((workdir / "report" / "report.json").read_text())
+    assert report["confidence"]["calibrated"] and 0 <= report["confidence"]["ece"] <= 1
+    assert "report/reliability.png" in report["plots"]
+
+
+def test_a_workdir_with_neither_stage_gives_one_line(workdirs, tmp_path):
+    shutil.copy(workdirs["method"] / "config.json", tmp_path / "config.json")
+    shutil.copytree(workdirs["method"] / "checkpoints" / "descriptor",
+                    tmp_path / "checkpoints" / "descriptor")  # stage 1 only
+    with pytest.raises(CheckpointError, match="no trained pose model") as err:
+        PoseEstimator.from_checkpoint(tmp_path)
+    assert "\n" not in str(err.value) and "checkpoints/pose" in str(err.value)
+
+
+def test_without_calibration_the_confidence_is_the_raw_score(workdirs, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(workdirs["baseline"], copy)
+    images = _test_images(copy)[:3]
+    (copy / CALIBRATION_FILE).unlink()
+    out = PoseEstimator.from_checkpoint(copy).predict(images)
+    assert not out["calibrated"].any()
+    np.testing.assert_array_equal(out["confidence"], out["raw_confidence"])
+    # A calibration fitted for another checkpoint is not applied either.
+    record = json.loads((workdirs["baseline"] / CALIBRATION_FILE).read_text())
+    record["checkpoint"]["step"] += 1
+    (copy / CALIBRATION_FILE).write_text(json.dumps(record))
+    assert not PoseEstimator.from_checkpoint(copy).predict(images)["calibrated"].any()
+
+
+def _write_png(path, image):
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+
+
+@pytest.mark.parametrize("method", ["method", "baseline"])
+def test_predict_files_equals_predict_on_the_decoded_arrays(workdirs, method, tmp_path):
+    estimator = PoseEstimator.from_checkpoint(workdirs[method])
+    s = estimator.image_size
+    crops = np.round(_test_images(workdirs[method])[:3] * 255).astype(np.uint8)
+    paths = []
+    for i, crop in enumerate(crops):
+        paths.append(str(tmp_path / f"crop{i}.png"))
+        _write_png(paths[-1], crop)
+    # A larger photo with the third crop pasted at (13, 7), predicted through its box.
+    canvas = np.full((3 * s, 2 * s, 3), 90, np.uint8)
+    canvas[7:7 + s, 13:13 + s] = crops[2]
+    _write_png(tmp_path / "photo.png", canvas)
+    paths.append(str(tmp_path / "photo.png"))
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    paths.insert(1, str(tmp_path / "broken.png"))
+    failures = []
+    result = estimator.predict_files(paths, {"photo.png": [13, 7, 13 + s, 7 + s]},
+                                     batch_size=2,
+                                     on_error=lambda p, e: failures.append((p, str(e))))
+    assert [p for p, _ in failures] == [str(tmp_path / "broken.png")]
+    assert "not a decodable image" in failures[0][1]
+    assert result["image"] == [p for p in paths if "broken" not in p]
+    decoded = [image_files.read_image(p) for p in result["image"][:3]]
+    direct = estimator.predict(decoded + [crops[2]])
+    for key in ("azimuth", "elevation", "tilt", "confidence"):
+        np.testing.assert_allclose(result[key], direct[key], atol=1e-4, err_msg=key)
+
+
+def test_a_single_image_of_either_kind_is_one_prediction(workdirs):
+    estimator = PoseEstimator.from_checkpoint(workdirs["baseline"])
+    image = _test_images(workdirs["baseline"])[0]
+    batch = estimator.predict(image[None])
+    for single in (image, jnp.asarray(image)):
+        out = estimator.predict(single)
+        assert all(v.shape == (1,) for v in out.values()), {k: v.shape for k, v in out.items()}
+        np.testing.assert_allclose(out["azimuth"], batch["azimuth"], atol=1e-4)
+
+
+def test_a_tiny_image_is_refused(workdirs, tmp_path):
+    estimator = PoseEstimator.from_checkpoint(workdirs["baseline"])
+    with pytest.raises(ValueError, match=r"image 0: 1x1 pixels is below the 16-pixel"):
+        estimator.predict(np.zeros((1, 1, 3), np.uint8))
+    _write_png(tmp_path / "dot.png", np.zeros((1, 1, 3), np.uint8))
+    with pytest.raises(image_files.ImageError, match=r"dot.png: 1x1 pixels"):
+        estimator.predict_files([tmp_path / "dot.png"])
+    # A box below the minimum is refused too, even in a large image.
+    _write_png(tmp_path / "big.png", np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(image_files.ImageError, match=r"big.png: 8x8 pixels"):
+        estimator.predict_files([tmp_path / "big.png"], {"big.png": [0, 0, 8, 8]})
