@@ -115,6 +115,14 @@ class Renderer:
         if not msaa:
             self._single_sample_framebuffer()
 
+    def set_focal(self, focal: float) -> None:
+        """Change the focal length (pixels) of later renders and of ``intrinsics``."""
+        if not (np.isfinite(focal) and focal > 0):
+            raise ValueError(f"focal must be positive and finite; got {focal}")
+        self.focal = float(focal)
+        self.intrinsics = geometry.Intrinsics.centered(self.focal, self.width, self.height)
+        self._camera.camera.fx = self._camera.camera.fy = self.focal
+
     def _single_sample_framebuffer(self) -> None:
         """Give pyrender's multisample renderbuffers one sample (exact depth)."""
         self._gl._platform.make_current()

@@ -270,3 +270,31 @@ def test_textured_obj_renders_with_baked_colours(renderer, tmp_path):
     rgb = out.color[out.mask].astype(int)
     assert out.mask.sum() > 100
     assert (rgb[:, 0] > rgb[:, 1] + 50).any() and (rgb[:, 1] > rgb[:, 0] + 50).any()
+
+
+def test_set_focal_and_resident_meshes_match_fresh_renders():
+    from mvkp_jax.shapes import get_family
+
+    a = pyrender.Mesh.from_trimesh(get_family("chair").sample(np.random.default_rng(0)).mesh)
+    b = pyrender.Mesh.from_trimesh(get_family("table").sample(np.random.default_rng(0)).mesh)
+    view = (30.0, 15.0, 0.0)
+    with render.Renderer(48, 48) as fresh:
+        fresh.set_focal(70.0)
+        want_a = fresh.render(a, *view).color
+    with render.Renderer(48, 48, focal=70.0) as r:
+        np.testing.assert_allclose(r.intrinsics.focal, fresh.intrinsics.focal)
+        first = r.render(a, *view).color
+        r.render(b, *view)  # a stays resident, hidden
+        again = r.render(a, *view).color
+        assert a.is_visible and b.is_visible  # callers' meshes are left visible
+    with render.Renderer(48, 48, focal=70.0) as only_a:
+        ref = only_a.render(a, *view).color
+    np.testing.assert_array_equal(first, ref)
+    np.testing.assert_array_equal(again, ref)
+    np.testing.assert_array_equal(want_a, ref)
+    with pytest.raises(ValueError, match="focal"):
+        fresh_r = render.Renderer(8, 8)
+        try:
+            fresh_r.set_focal(-1.0)
+        finally:
+            fresh_r.close()

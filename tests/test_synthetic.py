@@ -116,11 +116,12 @@ def test_keypoints_match_independent_projection(dataset_dir):
     meta = json.loads((dataset_dir / "meta.json").read_text())
     ann = _annotations(dataset_dir)
     side = round(SCENE.render_scale * SIZE)
-    intr = geometry.Intrinsics.centered(
-        render.focal_to_fit(side, distance=SCENE.distance_range[0], fill=0.95), side, side)
     family = get_family("chair")
     schema = keypoints.get_schema("chair")
     for i in (0, 4, 13):
+        # zoom_to_fit: each view's focal fits the object at its distance.
+        intr = geometry.Intrinsics.centered(
+            render.focal_to_fit(side, distance=float(ann["distance"][i]), fill=0.95), side, side)
         inst = family.build(meta["instance_params"][int(ann["instance"][i])])
         pix, _ = geometry.project_points(inst.keypoints, *ann["angles"][i], ann["distance"][i],
                                          intr)

@@ -85,10 +85,12 @@ class SceneConfig:
 
     views_per_instance: int = 8
     render_scale: float = 2.0  # render side = render_scale * image_size
-    # Camera distance in object diagonals. The crop is resized to a fixed size, so a random
-    # distance is a random field of view as well: near and wide (strong perspective) to
-    # far and narrow (nearly orthographic), as in real crops.
-    distance_range: tuple[float, float] = (2.2, 5.0)
+    # Camera distance in object diagonals. With ``zoom_to_fit`` each view's focal length
+    # makes the object fill the render whatever the distance, so a random distance is a
+    # random field of view: near and wide (strong perspective) to far and narrow (nearly
+    # orthographic), as in real crops, at one resolution.
+    distance_range: tuple[float, float] = (1.6, 6.0)
+    zoom_to_fit: bool = True  # focal = render.focal_to_fit(side, distance, fill=0.95)
     elevation_tail_prob: float = 0.2  # else elevation ~ U(0, 30)
     tilt_sigma: float = 4.0
     occluder_prob: float = 0.3
@@ -173,6 +175,9 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
     """
     schema = keypoints.get_schema(instance.category)
     angles, distance = sample_viewpoint(rng, config)
+    if config.zoom_to_fit:
+        renderer.set_focal(render.focal_to_fit(min(renderer.width, renderer.height),
+                                              distance=distance, fill=0.95))
     if look is None and config.textures:
         look = scene.instance_look(instance, rng)
     shifted = look is not None and look.shifted
