@@ -22,10 +22,11 @@ import numpy as np
 KINDS = ("gradient", "noise", "stripes", "checker", "planks", "photo")
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 # scikit-image's bundled sample photographs (skimage/data in its wheel) used as
-# backgrounds; the held-out ones appear only in the appearance-shift split.
+# backgrounds; the held-out ones appear only in the appearance-shift split. (page.png is
+# left out: libpng warns about its colour profile on every decode.)
 BUNDLED_PHOTOS = ("astronaut.png", "brick.png", "camera.png", "grass.png", "gravel.png",
-                  "motorcycle_left.png", "motorcycle_right.png", "coins.png", "page.png",
-                  "text.png", "clock_motion.png", "moon.png", "hubble_deep_field.jpg")
+                  "motorcycle_left.png", "motorcycle_right.png", "coins.png", "text.png",
+                  "clock_motion.png", "moon.png", "hubble_deep_field.jpg")
 BUNDLED_HELD_OUT_PHOTOS = ("coffee.png", "rocket.jpg", "chelsea.png")
 
 
