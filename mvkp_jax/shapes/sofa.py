@@ -1,5 +1,6 @@
-"""Procedural sofas: 1-3 seat cushions over a base, optional arms (box, rounded, rolled),
-optional back cushions, low or tall backs, flush block feet or none.
+"""Procedural sofas: loveseats to four-seaters, 1-4 seat cushions over a base, arms (box,
+rounded; armless and rolled arms are the held-out styles), optional back cushions, low or
+tall backs, flush block feet, tapered round legs or none.
 
 Working units are metres; floor at y = 0, front toward +x, length along z. Keypoints
 (METHOD.md section 4, left = +z): 0 left_bottom_back, 1 front_bottom_left, 2 seat_top_left
@@ -61,6 +62,9 @@ def sample_params(rng: np.random.Generator, held_out: bool | None = None
         "arm_top": base_top + ct + u(0.08, 0.3),
         "body_color": body.tolist(), "cushion_color": cushion.tolist(),
         "foot_color": materials.random_color(rng, str(rng.choice(["wood", "metal"]))).tolist(),
+        # Block feet at the corners, or tapered round legs (mid-century sofas).
+        "foot_style": str(rng.choice(["block", "legs"], p=[0.6, 0.4])),
+        "leg_radius": u(0.015, 0.03),
     }
 
 
@@ -130,7 +134,19 @@ def build(p: dict[str, Any]) -> ShapeInstance:
                 seat_pts = parts.rounded_point(lo, hi, r, seat_pts)
             else:  # top of the roll, front and back
                 arm_pts = np.array([[xb + 0.01, arm_top, zc], [xf, arm_top, zc]])
-    if fh > 0:
+    legs = fh > 0 and p.get("foot_style") == "legs"
+    # Floor keypoints: the outer bottom corners of the block feet or base, or the bottom
+    # centres of the round legs.
+    inset = p["leg_radius"] if legs else 0.0
+    x_floor_b, x_floor_f, z_floor = xb + inset, xf - inset, zo - inset
+    if legs:
+        r = p["leg_radius"]
+        for sx in (1, -1):
+            for sz in (1, -1):
+                foot = np.array([sx * (xf - r), 0.0, sz * (zo - r)])
+                out.append(parts.leg(foot, foot + [0, fh + 0.01, 0], 0.6 * r, r,
+                                     p["foot_color"], rng=np.random.default_rng(2)))
+    elif fh > 0:
         fs = min(0.08, 0.2 * p["depth"])
         for sx in (1, -1):
             for sz in (1, -1):
@@ -142,8 +158,8 @@ def build(p: dict[str, Any]) -> ShapeInstance:
     for s in (1, -1):
         mirror = np.array([1.0, 1.0, s])
         kp_left.append(np.stack([
-            np.array([xb, 0.0, zo]) * mirror,
-            np.array([xf, 0.0, zo]) * mirror,
+            np.array([x_floor_b, 0.0, z_floor]) * mirror,
+            np.array([x_floor_f, 0.0, z_floor]) * mirror,
             seat_pts[0] * mirror, seat_pts[1] * mirror,
             arm_pts[0] * mirror, arm_pts[1] * mirror, top_corner * mirror]))
     keypoints = np.concatenate(kp_left)
