@@ -98,7 +98,8 @@ def decode_angles(
     Returns:
       angles (B, 3) float32 degrees (azimuth, elevation, tilt) and confidence (B,): the
       product of the three heads' maximum softmax probabilities, i.e. the probability of the
-      predicted bin triple if the heads are independent.
+      predicted bin triple if the heads are independent. Its scale depends on the bin
+      counts; ``PoseEstimator`` reports ``pose_score``, calibrated, instead.
     """
     if method not in ("argmax", "soft"):
         raise ValueError(f"method must be 'argmax' or 'soft'; got {method!r}")

@@ -181,7 +181,11 @@ class PoseEstimator:
         config, model, checkpoint = restore_model(workdir, best=best)
         templates = load_template_views(workdir) if isinstance(
             model, CorrespondencePoseModel) else None
-        calibration = PlattCalibration.load(workdir)
+        try:
+            calibration = PlattCalibration.load(workdir)
+        except ValueError as err:
+            logging.warning("%s; confidence is the raw score", err)
+            calibration = None
         if calibration is not None and calibration.checkpoint != checkpoint:
             logging.warning("%s was fitted for checkpoint %s, not the restored %s: "
                             "confidence is the raw score (re-run experiments.evaluate to "

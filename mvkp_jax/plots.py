@@ -78,7 +78,7 @@ def plot_acc_curves(curves: Mapping[str, Mapping[str, Sequence[float]]], path: s
         ax.plot(curve["theta_deg"], curve["acc"], label=name)
     for deg, label in ((30, r"$\pi/6$"), (22.5, r"$\pi/8$"), (15, r"$\pi/12$")):
         ax.axvline(deg, color="0.8", lw=0.8, zorder=0)
-        ax.text(deg, 0.02, label, fontsize=7, ha="center", color="0.4")
+        ax.text(deg + 1, 0.03, label, fontsize=7, rotation=90, ha="left", color="0.4")
     # To 180 degrees: front/back flips show as a late step near 180.
     ax.set(xlabel="threshold theta (degrees)", ylabel="Acc_theta", xlim=(0, 180), ylim=(0, 1),
            title=title)

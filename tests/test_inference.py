@@ -82,6 +82,9 @@ def test_without_calibration_the_confidence_is_the_raw_score(workdirs, tmp_path)
     record["checkpoint"]["step"] += 1
     (copy / CALIBRATION_FILE).write_text(json.dumps(record))
     assert not PoseEstimator.from_checkpoint(copy).predict(images)["calibrated"].any()
+    # Nor is an unreadable one: a warning, and the raw score.
+    (copy / CALIBRATION_FILE).write_text("{")
+    assert not PoseEstimator.from_checkpoint(copy).predict(images)["calibrated"].any()
 
 
 def _write_png(path, image):
