@@ -30,6 +30,7 @@ _CONFIG = cli.define_config_file("config", "experiments/configs/quick.py",
 _WORKDIR = flags.DEFINE_string("workdir", "runs/ablations", "Root of the ablation runs.")
 _ABLATION = flags.DEFINE_enum("ablation", "views", ABLATIONS, "Which ablation to run.")
 _VIEWS = flags.DEFINE_list("views", ["1", "2", "3", "4", "5", "6", "7"], "m values (views).")
+flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
 def main(argv):

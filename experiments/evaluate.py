@@ -16,6 +16,7 @@ from mvkp_jax.workdir_lock import WorkdirLock
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "A trained experiment's workdir.", required=True)
 _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split to evaluate on.")
+flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
 def main(argv):

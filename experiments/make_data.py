@@ -22,19 +22,6 @@ from experiments import cli
 from mvkp_jax.data import synthetic
 from mvkp_jax.shapes import FAMILIES
 
-_CATEGORY = flags.DEFINE_enum("category", "chair", sorted(FAMILIES), "Object class.")
-_NUM_IMAGES = flags.DEFINE_integer("num_images", 1000, "Images to generate.", lower_bound=1)
-_IMAGE_SIZE = flags.DEFINE_integer("image_size", 224, "Side of the square crops (pixels).",
-                                   lower_bound=8)
-_OUT = flags.DEFINE_string("out", None, "Output directory.", required=True)
-_SEED = flags.DEFINE_integer("seed", 0, "Seed: same seed, same images.")
-_BACKGROUNDS = flags.DEFINE_string("backgrounds_dir", None,
-                                   "Optional directory of background photographs.")
-_VIEWS = flags.DEFINE_integer("views_per_instance", synthetic.SceneConfig.views_per_instance,
-                              "Images rendered per procedural instance.", lower_bound=1)
-_OVERWRITE = flags.DEFINE_bool("overwrite", False, "Regenerate a set made with other arguments.")
-
-
 def make_data(category: str, num_images: int, image_size: int, out: str | Path, *,
               seed: int = 0, backgrounds_dir: str | None = None,
               views_per_instance: int = synthetic.SceneConfig.views_per_instance,
@@ -49,17 +36,34 @@ def make_data(category: str, num_images: int, image_size: int, out: str | Path, 
     return {"out": str(root), "counts": meta["counts"], "num_instances": meta["num_instances"],
             "seconds": round(time.perf_counter() - start, 2)}
 
+def _define_flags() -> None:
+    """The command line. Defined only when run as a program: importing ``make_data`` next to
+    another entry point (tests do) must not define clashing flags such as --overwrite."""
+    flags.DEFINE_enum("category", "chair", sorted(FAMILIES), "Object class.")
+    flags.DEFINE_integer("num_images", 1000, "Images to generate.", lower_bound=1)
+    flags.DEFINE_integer("image_size", 224, "Side of the square crops (pixels).", lower_bound=8)
+    flags.DEFINE_string("out", None, "Output directory.", required=True)
+    flags.DEFINE_integer("seed", 0, "Seed: same seed, same images.")
+    flags.DEFINE_string("backgrounds_dir", None, "Optional directory of background photographs.")
+    flags.DEFINE_integer("views_per_instance", synthetic.SceneConfig.views_per_instance,
+                         "Images rendered per procedural instance.", lower_bound=1)
+    flags.DEFINE_bool("overwrite", False, "Regenerate a set made with other arguments "
+                      "(deletes only the files this tool wrote).")
+    flags.adopt_module_key_flags(cli)  # --verbose in --help
+
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    if _BACKGROUNDS.value and not Path(_BACKGROUNDS.value).is_dir():
-        raise app.UsageError(f"--backgrounds_dir={_BACKGROUNDS.value} is not a directory")
-    summary = make_data(_CATEGORY.value, _NUM_IMAGES.value, _IMAGE_SIZE.value, _OUT.value,
-                        seed=_SEED.value, backgrounds_dir=_BACKGROUNDS.value,
-                        views_per_instance=_VIEWS.value, overwrite=_OVERWRITE.value)
+    f = flags.FLAGS
+    if f.backgrounds_dir and not Path(f.backgrounds_dir).is_dir():
+        raise app.UsageError(f"--backgrounds_dir={f.backgrounds_dir} is not a directory")
+    summary = make_data(f.category, f.num_images, f.image_size, f.out, seed=f.seed,
+                        backgrounds_dir=f.backgrounds_dir,
+                        views_per_instance=f.views_per_instance, overwrite=f.overwrite)
     print(json.dumps(summary))
 
 
 if __name__ == "__main__":
+    _define_flags()
     cli.run(main)

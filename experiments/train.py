@@ -29,6 +29,7 @@ _STAGES = flags.DEFINE_enum("stages", "all", pipeline.STAGE_CHOICES,
                             "'descriptor': stage 1 only, with its descriptor report; "
                             "'all': every stage of config.method.")
 sharding.define_distributed_flags()
+flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
 def main(argv):

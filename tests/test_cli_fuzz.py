@@ -231,11 +231,16 @@ def _run_case(case, base: Path, templates: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def results(templates, tmp_path_factory):
+def results(templates, tmp_path_factory, request):
+    """Every selected case's run (all at once, in parallel)."""
+    selected = {item.callspec.params["case"][0] for item in request.session.items
+                if item.path == request.path and hasattr(item, "callspec")
+                and "case" in item.callspec.params}
     base = tmp_path_factory.mktemp("cases")
     workers = max(2, min(4, os.cpu_count() or 2))
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-        futures = {case[0]: pool.submit(_run_case, case, base, templates) for case in CASES}
+        futures = {case[0]: pool.submit(_run_case, case, base, templates) for case in CASES
+                   if case[0] in selected}
         return {name: future.result() for name, future in futures.items()}
 
 

@@ -288,26 +288,27 @@ def test_unknown_keys_in_a_stored_config_are_an_error(tmp_path):
 # ----------------------------------------------------------------------------- checkpoints
 
 
-def _tiny_target(steps):
-    model = tiny_training.TinyNet(nnx.Rngs(0))
-    tx = make_optimizer("adam", 1e-2, steps=steps, schedule="cosine")
-    return create_train_state(model, tx, jax.random.key(42))[1]
-
-
 def test_bit_flipped_checkpoint_names_its_step(tmp_path):
-    tiny_training.train(tmp_path, 6)
-    ckpt = Checkpointer(tmp_path, "tiny")
-    state, _ = ckpt.restore(_tiny_target(6))  # intact: restores
-    files = [p for p in (ckpt.directory / "6" / "state").rglob("*") if p.is_file()
+    rng = np.random.default_rng(0)
+    # Large enough that Orbax keeps it as raw chunks, where a flipped bit used to load
+    # silently as another number.
+    states = {step: {"w": rng.normal(size=(256, 256)).astype(np.float32),
+                     "b": np.full(256, step, np.float32)} for step in (1, 2)}
+    ckpt = Checkpointer(tmp_path, "s")
+    for step, state in states.items():
+        ckpt.save(step, state, {"step": step})
+    ckpt.close()
+    files = [p for p in (ckpt.directory / "2" / "state").rglob("*") if p.is_file()
              and p.parent.name == "d"]
     victim = max(files, key=lambda p: p.stat().st_size)
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0x10
     victim.write_bytes(bytes(data))
-    with pytest.raises(CheckpointError, match=r"checkpoint step 6 .* fails its checksum: "
+    with pytest.raises(CheckpointError, match=r"checkpoint step 2 .* fails its checksum: "
                                               r"state/(.*/)?d/"):
-        Checkpointer(tmp_path, "tiny").restore(_tiny_target(6))
-    Checkpointer(tmp_path, "tiny").restore(_tiny_target(6), step=3)  # the step before is fine
+        Checkpointer(tmp_path, "s").restore(states[2])
+    restored, _ = Checkpointer(tmp_path, "s").restore(states[1], step=1)  # intact: restores
+    np.testing.assert_array_equal(restored["w"], states[1]["w"])
 
 
 # ----------------------------------------------------------------------------- idempotent
@@ -342,6 +343,7 @@ def test_rerun_of_a_finished_stage_adds_no_rows(tmp_path):
     assert evals == [(4, 4.0), (6, 6.0)]
 
 
+@pytest.mark.slow
 def test_stages_descriptor_then_all_on_one_workdir(tmp_path):
     config = smoke.get_config()
     config.descriptor.steps = config.pose.steps = 2
