@@ -24,11 +24,15 @@ from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData, prepare_data
 from mvkp_jax.errors import ConfigError
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import (CorrespondencePoseModel, ViewpointBaseline,
-                                        encoder_config, pose_bins)
+from mvkp_jax.models.pose_model import (
+    CorrespondencePoseModel,
+    ViewpointBaseline,
+    encoder_config,
+    pose_bins,
+)
 from mvkp_jax.train import descriptor as stage1
+from mvkp_jax.train import feature_cache, sharding
 from mvkp_jax.train import pose as stage2
-from mvkp_jax.train import sharding
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.config_checks import check_resume, validate_config
 from mvkp_jax.train.experiment_state import save_config, stage_steps, stage_train_state
@@ -38,6 +42,7 @@ from mvkp_jax.train.writer import MetricWriter
 from mvkp_jax.workdir_lock import WorkdirLock
 
 EVAL_BATCH = 32
+SUPERVISIONS = stage1.SUPERVISIONS
 
 
 def _augment(config) -> dict[str, Any]:
@@ -79,7 +84,7 @@ class _Distributed:
 
 
 def _run_stage(stage: str, config, section, workdir: Path, writer: MetricWriter, *, state,
-               train_step, batch_fn, eval_fn, best_metric: str | None, dist: "_Distributed"):
+               train_step, batch_fn, eval_fn, best_metric: str | None, dist: _Distributed):
     """Checkpointed ``run_loop`` of one stage; returns its final train state."""
     checkpointer = Checkpointer(workdir, stage, keep=int(config.checkpoint.keep))
     try:
@@ -92,7 +97,7 @@ def _run_stage(stage: str, config, section, workdir: Path, writer: MetricWriter,
         checkpointer.close()
 
 
-def _pose_batch(images: Dataset, dist: "_Distributed", config, step: int) -> dict:
+def _pose_batch(images: Dataset, dist: _Distributed, config, step: int) -> dict:
     """Images and angles of the pose-labelled batch of ``step`` (this process's rows)."""
     bs, seed = int(config.pose.batch_size), int(config.seed)
     batch = images.batch(dist.local_rows(indices_for_step(len(images), step, bs, seed=seed)))
@@ -114,12 +119,14 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
         report = load_torchvision_googlenet(config.model.encoder.pretrained, encoder)
         logging.info("pretrained GoogLeNet weights: %s", report)
     graphdef, state, tx = stage_train_state(config, encoder, "descriptor")
-    contrastive = losses.get_loss(config.descriptor.loss, **dict(config.descriptor.loss_kwargs))
+    contrastive = losses.get_loss(config.descriptor.loss,
+                                  **losses.loss_kwargs_from_config(config.descriptor))
     loss_fn = stage1.make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride,
                                              augment=_augment(config))
     dist = _Distributed()
     train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn)
     bs = int(config.descriptor.batch_size)
+    supervision = str(config.descriptor.supervision)
     pool = data.template_pool
     train_images = data.descriptor_images()
 
@@ -129,7 +136,7 @@ def train_descriptor_stage(config, workdir: Path, data: ExperimentData, writer: 
         t_idx = dist.local_rows(_rng(config, "descriptor", step).integers(
             0, len(pool["image"]), bs))
         templates = {k: v[t_idx] for k, v in pool.items()}
-        return stage1.make_pair_batch(train_images.batch(idx), templates)
+        return stage1.make_pair_batch(train_images.batch(idx), templates, supervision)
 
     eval_pairs = data.descriptor_eval_pairs(seed=int(config.seed))
 
@@ -166,6 +173,37 @@ def _template_arrays(data: ExperimentData) -> tuple[jax.Array, jax.Array]:
     return jnp.asarray(views["image"]), jnp.asarray(views["keypoints"])
 
 
+def _cached_features(config, workdir: Path, model, state, template_desc, pose_images
+                     ) -> feature_cache.CachedPoseFeatures:
+    """The frozen encoder's maps of every pose image (``train.feature_cache``), from the
+    workdir's cache when one was built from the same inputs."""
+    graphdef, _, _ = nnx.split(model.encoder, nnx.Param, ...)
+    encoder_state = (state.params["encoder"], state.rest["encoder"])
+    digest, arrays = feature_cache.dataset_digest(pose_images)
+    copies, dtype = int(config.pose.feature_cache_copies), str(config.pose.feature_cache_dtype)
+    augment = _augment(config) if copies > 1 else None
+    key = feature_cache.cache_key(encoder_state=encoder_state, template_desc=template_desc,
+                                  data_digest=digest, image_size=int(config.data.image_size),
+                                  copies=copies, augment=augment, seed=int(config.seed),
+                                  dtype=dtype)
+    encode = jax.jit(lambda x: nnx.merge(graphdef, *encoder_state)(x))
+
+    def build():
+        logging.info("stage 2: encoding %d images x %d copies for the frozen-encoder cache",
+                     len(arrays["image"]), copies)
+        return {"features": feature_cache.encode_copies(
+                    encode, arrays["image"], copies=copies, augment=augment,
+                    seed=int(config.seed), dtype=dtype),
+                "angles": arrays["angles"]}
+
+    cache, built = feature_cache.load_or_build(workdir, key, build)
+    if not built:
+        logging.info("stage 2: frozen-encoder features read from the cache (key %s)", key)
+    return feature_cache.CachedPoseFeatures(cache["features"], cache["angles"],
+                                            batch_size=int(config.pose.batch_size),
+                                            seed=int(config.seed))
+
+
 def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: MetricWriter,
                      encoder_graphdef, encoder_state):
     """Stage 2 on top of the stage-1 encoder. Returns (graphdef, state)."""
@@ -175,8 +213,12 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
     graphdef, state, tx = stage_train_state(config, model, "pose")
     bins = pose_bins(config)
     pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
-    loss_fn = stage2.make_pose_loss_fn(pose_loss, bins, finetune_encoder=finetune,
-                                       augment=_augment(config))
+    cached = not finetune and bool(config.pose.feature_cache)
+    if cached:
+        loss_fn = feature_cache.make_cached_pose_loss_fn(pose_loss, bins)
+    else:
+        loss_fn = stage2.make_pose_loss_fn(pose_loss, bins, finetune_encoder=finetune,
+                                           augment=_augment(config))
     dist = _Distributed()
     shared = ("template_images", "template_keypoints") if finetune else ("template_desc",)
     train_step = dist.train_step(graphdef=graphdef, tx=tx, loss_fn=loss_fn,
@@ -186,8 +228,16 @@ def train_pose_stage(config, workdir: Path, data: ExperimentData, writer: Metric
     frozen_desc = None if finetune else template_fn(state.params, state.rest, t_images,
                                                     t_keypoints)
     pose_images = data.pose_images()
+    features: list[feature_cache.CachedPoseFeatures] = []  # built at the first step run
 
     def batch_fn(step):
+        if cached:
+            if not features:
+                features.append(_cached_features(config, workdir, model, state, frozen_desc,
+                                                 pose_images))
+            out = features[0].batch(step, dist.local_rows)
+            out["template_desc"] = frozen_desc
+            return out
         out = _pose_batch(pose_images, dist, config, step)
         if finetune:
             out.update(template_images=t_images, template_keypoints=t_keypoints)

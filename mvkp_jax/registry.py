@@ -12,7 +12,8 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 
 def is_import_path(name: str) -> bool:
@@ -33,7 +34,7 @@ def resolve(name: str, registry: Mapping[str, Callable], kind: str) -> Callable:
     """
     if not is_import_path(name):
         if name not in registry:
-            raise ValueError(f"unknown {kind} {name!r}; valid: {sorted(registry)} or an "
+            raise ValueError(f"unknown {kind} {name!r}; valid names: {sorted(registry)} or an "
                              "import path 'package.module:callable'")
         return registry[name]
     module_name, _, attr = name.rpartition(":")

@@ -18,17 +18,17 @@ import os
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses the alias NumPy 2 removed
     np.infty = np.inf
 
-import pyrender  # noqa: E402
-import trimesh  # noqa: E402
-from numpy.typing import ArrayLike  # noqa: E402
-from OpenGL import GL  # noqa: E402
+import pyrender
+import trimesh
+from numpy.typing import ArrayLike
+from OpenGL import GL
 
-from mvkp_jax import geometry, keypoints, preprocess  # noqa: E402
+from mvkp_jax import geometry, keypoints, preprocess
 
 DEFAULT_DISTANCE = 3.0
 DEFAULT_SIZE = 256
@@ -247,7 +247,7 @@ class Renderer:
         self._gl = None
         self._cache.clear()
 
-    def __enter__(self) -> "Renderer":
+    def __enter__(self) -> Renderer:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -329,6 +329,10 @@ class RenderedView:
     dense_visible: np.ndarray
     angles: np.ndarray
     transform: preprocess.CropTransform
+    # Dense surface correspondences (``dense_surface``): (S, 2) and (S,); S = 0 unless asked.
+    surface_keypoints: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 2), np.float32))
+    surface_visible: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
 
 
 def render_view(
@@ -341,6 +345,7 @@ def render_view(
     distance: float = DEFAULT_DISTANCE,
     *,
     depth_tol: float = 0.01,
+    surface3d: ArrayLike | None = None,
     **render_kwargs,
 ) -> RenderedView:
     """Render, crop to the object's alpha box and project sparse and dense keypoints.
@@ -354,6 +359,8 @@ def render_view(
       out_size: side of the square crop.
       distance: camera distance.
       depth_tol: depth-buffer visibility tolerance (``keypoints.visible_by_depth``).
+      surface3d: optional (S, 3) surface points, NaN where absent (``dense_surface``),
+        projected into ``surface_keypoints`` / ``surface_visible``.
       **render_kwargs: passed to ``Renderer.render`` (lights, bg_color, ambient).
     Raises:
       ValueError: for NaN angles, an unknown category, wrong keypoint shape, or an empty render.
@@ -370,18 +377,22 @@ def render_view(
         raise ValueError(f"the object is not in view at angles {a.tolist()}, "
                          f"distance {distance}")
     dense3d, _ = keypoints.densify(schema, pts)
-    both = np.concatenate([pts, dense3d], axis=0)
+    surface = np.zeros((0, 3)) if surface3d is None else np.asarray(surface3d, np.float64)
+    surface_exists = np.isfinite(surface).all(-1)
+    both = np.concatenate([pts, dense3d, np.where(surface_exists[:, None], surface, 0.0)])
     pix, depth = geometry.project_points(both, *a, distance, renderer.intrinsics)
     visible = keypoints.visible_by_depth(depth, pix, out.depth, tol=depth_tol)
+    visible[len(visible) - len(surface):] &= surface_exists
     box = preprocess.box_from_mask(out.mask)
     image, pix_crop, transform = preprocess.crop_and_resize(out.color, box, out_size, pix)
     mask, _, _ = preprocess.crop_and_resize(out.mask, box, out_size)
-    n = schema.num_keypoints
+    n, nd = schema.num_keypoints, schema.num_keypoints + schema.num_dense
     return RenderedView(
         image=image, mask=mask,
         keypoints=pix_crop[:n].astype(np.float32), keypoint_visible=visible[:n],
-        dense_keypoints=pix_crop[n:].astype(np.float32), dense_visible=visible[n:],
+        dense_keypoints=pix_crop[n:nd].astype(np.float32), dense_visible=visible[n:nd],
         angles=a.astype(np.float32), transform=transform,
+        surface_keypoints=pix_crop[nd:].astype(np.float32), surface_visible=visible[nd:],
     )
 
 

@@ -82,6 +82,10 @@ def get_config() -> ml_collections.ConfigDict:
     # its callable, which a config file adds (absent: the callable's own defaults).
     c.descriptor.loss_kwargs = ml_collections.ConfigDict(
         {name: _loss_section(name) for name in losses.LOSSES})
+    # Correspondences per pair: "skeleton" (the paper's proxy-dense skeleton points) or
+    # "dense" (plus the template's surface points carried onto each procedural model,
+    # mvkp_jax.dense_surface; synthetic data only).
+    c.descriptor.supervision = "skeleton"
     c.descriptor.eval_every = 500
     c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
 
@@ -101,6 +105,12 @@ def get_config() -> ml_collections.ConfigDict:
     # conclusive at that budget. The authors froze it (100k steps of ImageNet-initialised
     # descriptor training): see `paper`.
     c.pose.finetune_encoder = True
+    # Frozen encoder only: encode every pose image once (K = feature_cache_copies copies:
+    # the clean image and K - 1 augmented draws) and train the pose network on the cached
+    # maps (mvkp_jax.train.feature_cache). False: encode every step, as before.
+    c.pose.feature_cache = True
+    c.pose.feature_cache_copies = 2
+    c.pose.feature_cache_dtype = "float16"  # float16 | bfloat16 | float32
     c.pose.eval_every = 500
     c.pose.decode = "soft"
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import trimesh
 
-from mvkp_jax import geometry, keypoints, render
+from mvkp_jax import dense_surface, geometry, keypoints, render
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.data.synthetic import SceneConfig, random_lights
 from mvkp_jax.shapes import get_family, template_instance
@@ -25,9 +26,22 @@ def _views_to_batch(views: list[render.RenderedView], instance: np.ndarray
              "keypoint_visible": np.stack([v.keypoint_visible for v in views]),
              "dense_keypoints": np.stack([v.dense_keypoints for v in views]),
              "dense_visible": np.stack([v.dense_visible for v in views]),
+             "surface_keypoints": np.stack([v.surface_keypoints for v in views]),
+             "surface_visible": np.stack([v.surface_visible for v in views]),
              "instance": np.asarray(instance, np.int32)}
     validate_batch(batch, source="synthetic renders")
     return batch
+
+
+def _surface_points(category: str, model: Any) -> np.ndarray:
+    """``dense_surface.surface_points`` of a model; all NaN when its mesh is not one Trimesh
+    (a ShapeNet scene of several meshes is merged first)."""
+    mesh = model.mesh
+    if isinstance(mesh, trimesh.Scene):
+        mesh = mesh.to_geometry()
+    if not isinstance(mesh, trimesh.Trimesh):
+        return np.full((dense_surface.NUM_SURFACE_POINTS, 3), np.nan)
+    return dense_surface.surface_points(category, mesh, model.keypoints)
 
 
 def _clean_renders(models: list[Any], category: str, angles: np.ndarray, image_size: int,
@@ -38,10 +52,13 @@ def _clean_renders(models: list[Any], category: str, angles: np.ndarray, image_s
     ``templates.Template``. With ``rng`` the lights are random, else the camera key light.
     """
     side = 2 * image_size
+    surfaces: dict[int, np.ndarray] = {}  # one carry-over per model, however many views
     with render.Renderer(side, side, smooth=True) as renderer:
         views = []
         for model, a in zip(models, angles):
-            kwargs = {}
+            if id(model) not in surfaces:
+                surfaces[id(model)] = _surface_points(category, model)
+            kwargs = {"surface3d": surfaces[id(model)]}
             if rng is not None:
                 kwargs["lights"], kwargs["ambient"] = random_lights(rng, a)
             view = render.render_view(renderer, model.mesh, model.keypoints, category, a,

@@ -112,7 +112,10 @@ def contact_shadow(rng: np.random.Generator, look: InstanceLook, angles: np.ndar
         return acc
     sigma = max(1.0, 0.02 * size * rng.uniform(0.6, 1.6))
     acc = cv2.GaussianBlur(acc, (0, 0), sigma)
-    ref = np.percentile(acc[acc > 1e-6], 90)
+    lit = acc[acc > 1e-6]
+    if not lit.size:  # every drop landed outside the crop, or blurred to nothing
+        return np.zeros_like(acc)
+    ref = np.percentile(lit, 90)
     return (rng.uniform(0.25, 0.6) * np.clip(acc / max(ref, 1e-6), 0, 1)).astype(np.float32)
 
 

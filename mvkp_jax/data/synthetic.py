@@ -30,7 +30,9 @@ On-disk format (``FORMAT_VERSION`` 3; 2 had untextured parts and no
       filename (B,) str, angles (B, 3) f32 degrees (geometry convention), distance (B,) f32,
       box (B, 4) f32 crop box (x1, y1, x2, y2) in render pixels, keypoints (B, N, 2) f32
       and dense_keypoints (B, D, 2) f32 crop pixels (centres at +0.5),
-      keypoint_visible (B, N) bool, dense_visible (B, D) bool, instance (B,) int32,
+      keypoint_visible (B, N) bool, dense_visible (B, D) bool, surface_keypoints (B, S, 2)
+      f32 and surface_visible (B, S) bool (``dense_surface``: the template's surface points
+      carried onto the instance; not visible where it has no counterpart), instance (B,) int32,
       split (B,) str in ALL_SPLITS, occluded (B,) bool, truncated (B,) bool, category () str.
 
 Writing is resumable and crash-safe: each instance's views go to ``DIR/chunks/<id>.npz``
@@ -50,15 +52,16 @@ import json
 import math
 import os
 import zipfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 import pyrender
 from tqdm import tqdm
 
-from mvkp_jax import geometry, keypoints, preprocess, render
+from mvkp_jax import dense_surface, geometry, keypoints, preprocess, render
 from mvkp_jax.data import backgrounds, scene
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.data.ownership import read_owned_meta, remove_matching
@@ -75,8 +78,8 @@ TOOL = "mvkp_jax.data.synthetic"  # meta.json's "tool": the folder is this modul
 _WRITTEN = {"images": r"\d{6}\.png", "chunks": r"\d{6}\.npz(\.tmp)?",
             "": r"annotations\.npz(\.tmp)?|meta\.json\.tmp"}  # meta.json: rewritten
 ANNOTATION_KEYS = ("filename", "angles", "distance", "box", "keypoints", "keypoint_visible",
-                   "dense_keypoints", "dense_visible", "instance", "split", "occluded",
-                   "truncated", "category")
+                   "dense_keypoints", "dense_visible", "surface_keypoints", "surface_visible",
+                   "instance", "split", "occluded", "truncated", "category")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +168,7 @@ def _jitter_box(rng: np.random.Generator, box: Sequence[float], config: SceneCon
 def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_size: int,
                      rng: np.random.Generator, photos: backgrounds.PhotoPool | None = None,
                      config: SceneConfig = SceneConfig(),
+                     surface3d: np.ndarray | None = None,
                      look: scene.InstanceLook | None = None) -> dict[str, Any]:
     """One real-like crop of ``instance``: image (S, S, 3) uint8 plus its annotation.
 
@@ -172,6 +176,8 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
     crop resolution: the same picture as compositing at render size, at a fraction of the
     cost. ``look`` (``scene.instance_look``) fixes the instance's materials across its
     views; without one, ``config.textures`` samples materials for this view alone.
+    ``surface3d`` (S, 3), NaN where absent (``dense_surface.surface_points``), adds the
+    dense surface correspondences ``surface_keypoints`` / ``surface_visible``.
     """
     schema = keypoints.get_schema(instance.category)
     angles, distance = sample_viewpoint(rng, config)
@@ -189,10 +195,13 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
                                     ambient=ambient)
     exists = instance.keypoint_exists()
     dense3d, dense_exists = keypoints.densify(schema, instance.keypoints, exists)
-    pts = np.concatenate([instance.keypoints, dense3d])
+    surface = np.zeros((0, 3)) if surface3d is None else np.asarray(surface3d, np.float64)
+    surface_exists = np.isfinite(surface).all(-1)
+    pts = np.concatenate([instance.keypoints, dense3d,
+                          np.where(surface_exists[:, None], surface, 0.0)])
     pix, depth = geometry.project_points(pts, *angles, distance, renderer.intrinsics)
     visible = keypoints.visible_by_depth(depth, pix, out.depth, tol=config.visibility_tol)
-    visible &= np.concatenate([exists, dense_exists])
+    visible &= np.concatenate([exists, dense_exists, surface_exists])
     obj_box = preprocess.box_from_mask(out.mask)
     box, truncated = _jitter_box(rng, obj_box, config)
     visible &= ((pix[:, 0] >= box[0]) & (pix[:, 0] < box[2]) & (pix[:, 1] >= box[1])
@@ -219,11 +228,12 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
         visible &= ~occ[row, col]
     image = scene.camera_artefacts(rng, image, jpeg_prob=config.jpeg_prob)
     image = np.where(inside[..., None], image, 0).astype(np.uint8)
-    n = schema.num_keypoints
+    n, nd = schema.num_keypoints, schema.num_keypoints + schema.num_dense
     return {"image": image, "angles": angles.astype(np.float32), "distance": np.float32(distance),
             "box": box.astype(np.float32), "keypoints": kp[:n].astype(np.float32),
-            "keypoint_visible": visible[:n], "dense_keypoints": kp[n:].astype(np.float32),
-            "dense_visible": visible[n:], "occluded": occluded, "truncated": truncated}
+            "keypoint_visible": visible[:n], "dense_keypoints": kp[n:nd].astype(np.float32),
+            "dense_visible": visible[n:nd], "surface_keypoints": kp[nd:].astype(np.float32),
+            "surface_visible": visible[nd:], "occluded": occluded, "truncated": truncated}
 
 
 def split_instances(num_instances: int, seed: int,
@@ -370,8 +380,7 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     counts = {s: int(np.sum(arrays["split"] == s)) for s in ALL_SPLITS}
     _write_json_atomic(root / "meta.json", {
         "tool": TOOL, "config": wanted, "complete": True, "category": category,
-        "image_size": image_size,
-        "seed": seed, "num_images": num_images, "num_instances": num_instances,
+        "image_size": image_size, "seed": seed, "num_images": num_images, "num_instances": num_instances,
         "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
         "held_out_styles": list(family.held_out_styles), "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
@@ -389,9 +398,10 @@ def _render_chunk(renderer: render.Renderer, instance: ShapeInstance, root: Path
     appearance of the appearance-shift split)."""
     rows = []
     look = scene.instance_look(instance, rng, shifted=shifted) if config.textures else None
+    surface3d = dense_surface.surface_points(instance.category, instance.mesh, instance.keypoints)
     for index in range(first, last):
         view = render_real_like(renderer, instance, image_size, rng, photos, config,
-                                look=look)
+                                surface3d, look=look)
         name = f"{index:06d}.png"
         cv2.imwrite(str(root / "images" / name), cv2.cvtColor(view.pop("image"),
                                                                cv2.COLOR_RGB2BGR),
@@ -443,7 +453,7 @@ class SyntheticDataset:
         a = self.annotations
         out = {"image": pixels.astype(np.float32) / 255.0}
         for key in ("angles", "keypoints", "keypoint_visible", "dense_keypoints",
-                    "dense_visible", "instance"):
+                    "dense_visible", "surface_keypoints", "surface_visible", "instance"):
             out[key] = a[key][idx]
         validate_batch(out, source=f"synthetic set {self.root}")
         return out

@@ -9,7 +9,8 @@ set of batch statistics).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -22,13 +23,35 @@ from mvkp_jax.train.augment import augment_images
 PAIR_KEYS = ("image1", "image2", "points1", "points2", "valid")
 
 
-def make_pair_batch(images: Mapping[str, np.ndarray], templates: Mapping[str, np.ndarray]
-                    ) -> dict[str, np.ndarray]:
-    """Pair batch-format dicts of images and template renders (same B, same schema)."""
+# "skeleton": the paper's proxy-dense points along skeleton edges; "dense": those plus the
+# template's surface points carried onto each model (``mvkp_jax.dense_surface``).
+SUPERVISIONS = ("skeleton", "dense")
+
+
+def make_pair_batch(images: Mapping[str, np.ndarray], templates: Mapping[str, np.ndarray],
+                    supervision: str = "skeleton") -> dict[str, np.ndarray]:
+    """Pair batch-format dicts of images and template renders (same B, same schema).
+
+    With ``supervision="dense"`` both need ``surface_keypoints`` / ``surface_visible`` (the
+    synthetic sets and template renders have them; real-image loaders do not).
+    """
+    if supervision not in SUPERVISIONS:
+        raise ValueError(f"descriptor.supervision must be one of {SUPERVISIONS}; got "
+                         f"{supervision!r}")
+    points1, points2 = images["dense_keypoints"], templates["dense_keypoints"]
     valid = images["dense_visible"] & templates["dense_visible"]
+    if supervision == "dense":
+        for name, batch in (("images", images), ("template renders", templates)):
+            if "surface_keypoints" not in batch:
+                raise ValueError(f"descriptor.supervision='dense' needs surface "
+                                 f"correspondences, which these {name} lack: they exist for "
+                                 "the procedural families only (use 'skeleton')")
+        points1 = np.concatenate([points1, images["surface_keypoints"]], axis=1)
+        points2 = np.concatenate([points2, templates["surface_keypoints"]], axis=1)
+        valid = np.concatenate([valid, images["surface_visible"]
+                                & templates["surface_visible"]], axis=1)
     return {"image1": images["image"], "image2": templates["image"],
-            "points1": images["dense_keypoints"], "points2": templates["dense_keypoints"],
-            "valid": valid}
+            "points1": points1, "points2": points2, "valid": valid}
 
 
 def make_descriptor_loss_fn(contrastive_fn: Callable[..., tuple], *, stride: int,

@@ -1,0 +1,147 @@
+"""Frozen-encoder stage 2: train steps/s on cached descriptor maps vs encoding every step.
+
+  python -m benchmarks.stage2_cache [--config=experiments/configs/cpu_full.py] [--record]
+
+Both steps are the project's own (``pipeline.train_pose_stage`` builds the same ones): the
+uncached step runs augmentation, the frozen encoder and the pose network on images; the cached
+step runs the pose network on float16 maps from ``train.feature_cache``. Same model, batch,
+optimiser and state; the two are timed in alternating rounds so that machine noise hits both,
+and the ratio of medians is the figure to quote. Also reported: the one-off cost of building
+the cache, per image and copy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import statistics
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from benchmarks.harness import (
+    add_output_arguments,
+    check_outputs,
+    format_table,
+    median_us,
+    write_results,
+)
+from mvkp_jax import losses, runtime
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, pose_bins
+from mvkp_jax.train import feature_cache
+from mvkp_jax.train import pose as stage2
+from mvkp_jax.train.experiment_state import stage_train_state
+from mvkp_jax.train.state import make_train_step
+
+NAME = "stage2_cache"
+
+
+def _load_config(path: str):
+    spec = importlib.util.spec_from_file_location("bench_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config()
+    config.pose.finetune_encoder = False
+    return config
+
+
+def _augment(config):
+    a = config.data.augment
+    return {"color_prob": float(a.color_prob), "color_range": tuple(a.color_range),
+            "resize_prob": float(a.resize_prob), "resize_fractions": tuple(a.resize_fractions)}
+
+
+def build(config):
+    """(uncached step, cached step, their batches, state, encode fn) at ``config``."""
+    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+    graphdef, state, tx = stage_train_state(config, model, "pose")
+    bins = pose_bins(config)
+    pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
+    size, b = int(config.data.image_size), int(config.pose.batch_size)
+    rng = np.random.default_rng(0)
+    images = rng.uniform(0, 1, (b, size, size, 3)).astype(np.float32)
+    angles = np.stack([rng.uniform(0, 360, b), rng.uniform(-10, 40, b),
+                       rng.uniform(-10, 10, b)], -1).astype(np.float32)
+    m, n = model.num_views, model.num_keypoints
+    t_images = jnp.asarray(rng.uniform(0, 1, (m, size, size, 3)), jnp.float32)
+    t_kp = jnp.asarray(rng.uniform(8, size - 8, (m, n, 2)), jnp.float32)
+    template_desc = model.template_descriptors(t_images, t_kp)
+    uncached = make_train_step(graphdef=graphdef, tx=tx, loss_fn=stage2.make_pose_loss_fn(
+        pose_loss, bins, finetune_encoder=False, augment=_augment(config)))
+    cached = make_train_step(graphdef=graphdef, tx=tx,
+                             loss_fn=feature_cache.make_cached_pose_loss_fn(pose_loss, bins))
+    encode = jax.jit(lambda x: model.encoder(x))
+    maps = feature_cache.encode_copies(encode, images, copies=1, augment=None, seed=0,
+                                       dtype=str(config.pose.feature_cache_dtype),
+                                       batch_size=b)[0]
+    batches = {"uncached": {"image": jnp.asarray(images), "angles": jnp.asarray(angles),
+                            "template_desc": template_desc},
+               "cached": {"query_desc": jnp.asarray(maps), "angles": jnp.asarray(angles),
+                          "template_desc": template_desc}}
+    return {"uncached": uncached, "cached": cached}, batches, state, encode, images
+
+
+def time_steps(steps, batches, state, *, rounds: int, repeat: int) -> dict[str, float]:
+    """Median microseconds per step of each variant, over alternating rounds."""
+    out = {k: [] for k in steps}
+    states = {k: state for k in steps}
+
+    def runner(k):
+        def run():
+            states[k], metrics = steps[k](states[k], batches[k])
+            jax.block_until_ready(metrics)
+        return run
+
+    for k in steps:  # compile
+        runner(k)()
+    for _ in range(rounds):
+        for k in steps:
+            out[k].append(median_us(runner(k), warmup=1, repeat=repeat))
+    return {k: statistics.median(v) for k, v in out.items()}
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="experiments/configs/cpu_full.py",
+                        help="experiment config whose model and batch size are timed")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
+    parser.add_argument("--repeat", type=int, default=10, help="steps timed per round")
+    add_output_arguments(parser, NAME)
+    args = parser.parse_args(argv)
+    try:
+        check_outputs(NAME, args.output, args.record)
+    except ValueError as err:
+        parser.error(str(err))
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    runtime.enable_compilation_cache()
+    config = _load_config(args.config)
+    steps, batches, state, encode, images = build(config)
+    us = time_steps(steps, batches, state, rounds=args.rounds, repeat=args.repeat)
+    b = int(config.pose.batch_size)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        feature_cache.encode_copies(encode, images, copies=1, augment=None, seed=0,
+                                    dtype="float16", batch_size=b)
+    build_us = (time.perf_counter() - t0) / (3 * b) * 1e6
+    rows = [{"variant": k, "config": config.name, "batch": b, "us_per_step": v,
+             "steps_per_s": 1e6 / v} for k, v in us.items()]
+    speedup = us["uncached"] / us["cached"]
+    print(format_table(rows))
+    print(f"cached / uncached steps per second: {speedup:.2f}x (target >= 5); building the "
+          f"cache costs {build_us / 1e3:.2f} ms per image and copy")
+    for path in write_results(NAME, rows, {"speedup": speedup, "speedup_target": 5.0,
+                                           "cache_build_ms_per_image_copy": build_us / 1e3},
+                              output=args.output, record=args.record):
+        print(f"written: {path}")
+
+
+if __name__ == "__main__":
+    main()

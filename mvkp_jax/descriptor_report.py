@@ -1,0 +1,324 @@
+"""Stage-1 quality on held-out instances: is each descriptor specific to its part and view?
+
+Three measurements, each on the test split (instances never seen in training):
+
+- **PCK** at 4, 8 and 16 px: every visible skeleton point of a test image is matched to its
+  nearest descriptor in a random template render (the stage-1 pairs); a hit lies within the
+  threshold of the true point. 95% bootstrap intervals resample test images.
+- **Keypoint identity**: for each sparse keypoint k of each of the m fixed template views
+  (where it is visible), the peak of its correspondence map over a test image (where it is
+  visible) is nearer the image's keypoint k than any other visible keypoint. This is what
+  stage 2 reads: a map that peaks on the wrong leg tells it the wrong pose.
+- **View distinctness**: the mean Jensen-Shannon divergence (bits, in [0, 1]) between the maps
+  of one keypoint computed from different template views, over keypoints, view pairs and
+  test images. Near 0, extra views add nothing.
+
+``evaluate_descriptors`` computes them from an encode function; ``write_descriptor_report``
+writes ``report.json``, ``report.md``, ``per_image.npz`` (for paired comparisons) and
+``maps.png`` (maps over test images with the true keypoint marked, one colour scale).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats
+
+from mvkp_jax import correspondence
+from mvkp_jax.keypoints import get_schema
+
+REPORT_DIR = "descriptor_report"
+PCK_THRESHOLDS = (4.0, 8.0, 16.0)
+EncodeFn = Callable[[np.ndarray], np.ndarray]
+
+
+def encode_batched(encode: Callable[[jax.Array], jax.Array], images: np.ndarray,
+                   batch_size: int = 32) -> np.ndarray:
+    """``encode`` over (B, H, W, 3) images in fixed-size batches (one compilation): (B, h, w, d)."""
+    out = []
+    for start in range(0, len(images), batch_size):
+        chunk = images[start:start + batch_size]
+        pad = batch_size - len(chunk)
+        if pad:
+            chunk = np.concatenate([chunk, np.zeros((pad, *chunk.shape[1:]), chunk.dtype)])
+        out.append(np.asarray(encode(jnp.asarray(chunk)))[:batch_size - pad])
+    return np.concatenate(out)
+
+
+def nearest_match_errors(desc1: np.ndarray, desc2: np.ndarray, points1: np.ndarray,
+                         points2: np.ndarray, stride: int) -> np.ndarray:
+    """Pixel error of each point's nearest-descriptor match: (B, P).
+
+    The descriptor of image 1 at each point (bilinear, as the losses sample it) is compared
+    with every cell of image 2; the error is the distance from the best cell's centre to the
+    true point in image 2.
+    """
+    b, h, w, d = desc2.shape
+    f1 = jax.vmap(lambda m, p: correspondence.sample_descriptors(m, p, stride))(
+        jnp.asarray(desc1), jnp.asarray(points1, jnp.float32))
+    best = jnp.argmax(jnp.einsum("bpd,bcd->bpc", f1, jnp.asarray(desc2).reshape(b, h * w, d)),
+                      axis=-1)
+    cell = jnp.stack([best % w, best // w], axis=-1).astype(jnp.float32)
+    pixel = correspondence.grid_to_keypoints(cell, stride)
+    return np.asarray(jnp.linalg.norm(pixel - jnp.asarray(points2), axis=-1))
+
+
+def _ratio_interval(hits: np.ndarray, counts: np.ndarray, seed: int, level: float = 0.95
+                    ) -> tuple[float, float]:
+    """Percentile-bootstrap interval of sum(hits) / sum(counts), resampling images."""
+    keep = counts > 0
+    hits, counts = hits[keep].astype(np.float64), counts[keep].astype(np.float64)
+    if len(hits) < 2:
+        return float("nan"), float("nan")
+
+    def ratio(h, c, axis=-1):
+        return h.sum(axis) / np.maximum(c.sum(axis), 1e-12)
+
+    res = stats.bootstrap((hits, counts), ratio, paired=True, vectorized=True, axis=-1,
+                          n_resamples=2000, confidence_level=level, method="percentile",
+                          rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def _js_bits(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Jensen-Shannon divergence in bits of distributions on the last axis."""
+    m = 0.5 * (p + q)
+
+    def kl(a, b):
+        return np.sum(np.where(a > 0, a * (np.log2(np.maximum(a, 1e-30))
+                                           - np.log2(np.maximum(b, 1e-30))), 0.0), axis=-1)
+
+    return np.clip(0.5 * kl(p, m) + 0.5 * kl(q, m), 0.0, 1.0)
+
+
+def identity_hits(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray,
+                  template_vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoint-identity outcomes.
+
+    Args:
+      peaks: (B, m, N, 2) pixel location of each map's peak.
+      query_kp: (B, N, 2) the test images' keypoints; query_vis: (B, N) bool.
+      template_vis: (m, N) bool, keypoint visible in the template view.
+    Returns:
+      hit (B, m, N) bool (the peak is strictly nearer keypoint k than every other visible
+      keypoint) and counted (B, m, N) bool (k visible in both, and another keypoint visible).
+    """
+    dist = np.linalg.norm(peaks[:, :, :, None, :] - query_kp[:, None, None, :, :], axis=-1)
+    n = query_kp.shape[1]
+    own = dist[..., np.arange(n), np.arange(n)]                        # (B, m, N)
+    others = np.where(np.eye(n, dtype=bool)[None, None] | ~query_vis[:, None, None, :],
+                      np.inf, dist)
+    nearest_other = others.min(-1)
+    counted = (query_vis[:, None, :] & template_vis[None]
+               & (query_vis.sum(-1) >= 2)[:, None, None])
+    return (own < nearest_other) & counted, counted
+
+
+def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping[str, np.ndarray],
+                         pool: Mapping[str, np.ndarray], views: Mapping[str, np.ndarray], *,
+                         category: str, stride: int, temperature: float, seed: int = 0,
+                         thresholds: Sequence[float] = PCK_THRESHOLDS, max_images: int = 600
+                         ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The three stage-1 measurements (module docstring) on up to ``max_images`` test images.
+
+    Args:
+      encode: images (B, H, W, 3) in [0, 1] -> unit-norm descriptor maps (B, h, w, d).
+      test: test-split batch (``data.batch`` format).
+      pool: random template renders (stage-1 partners); views: the m fixed template views.
+      temperature: the softmax temperature of the correspondence maps (model config).
+    Returns:
+      (metrics, per_image): metrics is JSON-ready; per_image holds, per test image, the PCK
+      hits and counts per threshold and the identity hits and counts (paired comparisons).
+    """
+    schema = get_schema(category)
+    n_img = min(len(test["image"]), max_images)
+    images = np.asarray(test["image"][:n_img], np.float32)
+    rng = np.random.default_rng([seed, 11])
+    t_idx = rng.integers(0, len(pool["image"]), n_img)
+    skeleton = schema.num_dense  # only skeleton points: comparable across supervisions
+    p1 = np.asarray(test["dense_keypoints"][:n_img, :skeleton], np.float32)
+    p2 = np.asarray(pool["dense_keypoints"][t_idx, :skeleton], np.float32)
+    valid = (np.asarray(test["dense_visible"][:n_img, :skeleton], bool)
+             & np.asarray(pool["dense_visible"][t_idx, :skeleton], bool))
+
+    desc_test = encode_batched(encode, images)
+    desc_pool = encode_batched(encode, np.asarray(pool["image"][t_idx], np.float32))
+    errors = np.concatenate([nearest_match_errors(desc_test[i:i + 64], desc_pool[i:i + 64],
+                                                  p1[i:i + 64], p2[i:i + 64], stride)
+                             for i in range(0, n_img, 64)])
+    counts = valid.sum(-1)
+    per_image: dict[str, np.ndarray] = {"pck_count": counts}
+    metrics: dict[str, Any] = {"num_images": int(n_img), "num_points": int(counts.sum())}
+    for t in thresholds:
+        hits = ((errors < t) & valid).sum(-1)
+        per_image[f"pck_{t:g}_hits"] = hits
+        lo, hi = _ratio_interval(hits, counts, seed)
+        metrics[f"pck_{t:g}"] = {"value": float(hits.sum() / max(counts.sum(), 1)),
+                                 "low": lo, "high": hi}
+
+    # Correspondence maps of the m fixed views' sparse keypoints over every test image.
+    view_desc = encode_batched(encode, np.asarray(views["image"], np.float32))
+    kp_desc = correspondence.template_keypoint_descriptors(view_desc, views["keypoints"],
+                                                           stride=stride)
+    m, n, _ = kp_desc.shape
+    h, w = desc_test.shape[1:3]
+    maps_fn = jax.jit(lambda q: correspondence.correspondence_maps(
+        q, kp_desc, variant="softmax", temperature=temperature))
+    peaks = np.zeros((n_img, m, n, 2), np.float32)
+    js_sum, js_count = 0.0, 0
+    sample_maps = None
+    for start in range(0, n_img, 32):
+        maps = np.asarray(maps_fn(jnp.asarray(desc_test[start:start + 32])), np.float64)
+        maps = maps.reshape(-1, h * w, m, n).transpose(0, 2, 3, 1)       # (b, m, N, h*w)
+        if sample_maps is None:
+            sample_maps = maps[:3].reshape(-1, m, n, h, w)
+        best = maps.argmax(-1)
+        cell = np.stack([best % w, best // w], -1).astype(np.float32)
+        peaks[start:start + len(maps)] = np.asarray(correspondence.grid_to_keypoints(cell, stride))
+        for a in range(m):
+            for b in range(a + 1, m):
+                js = _js_bits(maps[:, a], maps[:, b])
+                js_sum += float(js.sum())
+                js_count += js.size
+    hit, counted = identity_hits(peaks, np.asarray(test["keypoints"][:n_img], np.float32),
+                                 np.asarray(test["keypoint_visible"][:n_img], bool),
+                                 np.asarray(views["keypoint_visible"], bool))
+    id_hits, id_counts = hit.sum((1, 2)), counted.sum((1, 2))
+    per_image.update(identity_hits=id_hits, identity_count=id_counts)
+    lo, hi = _ratio_interval(id_hits, id_counts, seed)
+    per_keypoint = hit.sum((0, 1)) / np.maximum(counted.sum((0, 1)), 1)
+    metrics["keypoint_identity"] = {
+        "value": float(id_hits.sum() / max(id_counts.sum(), 1)), "low": lo, "high": hi,
+        "per_keypoint": {schema.names[k]: float(per_keypoint[k]) for k in range(n)}}
+    metrics["view_distinctness_js_bits"] = (float(js_sum / js_count) if js_count else None)
+    metrics["num_views"] = int(m)
+    per_image["sample_maps"] = sample_maps.astype(np.float32)
+    return metrics, per_image
+
+
+def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report") -> str:
+    summary = (f"{metrics['num_images']} held-out test images, {metrics['num_points']} skeleton "
+               f"points; {metrics['num_views']} template views. 95% bootstrap intervals over "
+               "images.")
+    lines = [f"# {title}", "", summary, "", "| metric | value | 95% interval |", "|---|---:|---|"]
+    for key, value in metrics.items():
+        if isinstance(value, dict) and "value" in value:
+            lines.append(f"| {key} | {value['value']:.3f} | [{value['low']:.3f}, "
+                         f"{value['high']:.3f}] |")
+    js = metrics.get("view_distinctness_js_bits")
+    if js is not None:
+        lines.append(f"| view distinctness (mean JS, bits) | {js:.3f} | |")
+    per_kp = metrics["keypoint_identity"]["per_keypoint"]
+    lines += ["", "Keypoint identity per keypoint:", "",
+              "| keypoint | identity |", "|---|---:|"]
+    lines += [f"| {name} | {v:.3f} |" for name, v in per_kp.items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
+              visible: np.ndarray, view_images: np.ndarray, keypoint_ids: Sequence[int],
+              names: Sequence[str], path: Path) -> Path:
+    """Rows: (test image, keypoint); columns: the m template views' maps over the image.
+
+    One colour scale for the whole figure (a colour bar on the right); the true keypoint in
+    the test image is a white cross where it is visible.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n_img, m = maps.shape[0], maps.shape[1]
+    rows = [(i, k) for i in range(n_img) for k in keypoint_ids]
+    vmax = max(float(maps[:, :, list(keypoint_ids)].max()), 1e-12)
+    fig, axes = plt.subplots(len(rows) + 1, m, figsize=(2.0 * m + 1.0, 2.0 * (len(rows) + 1)),
+                             squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for v in range(m):
+        axes[0, v].imshow(np.clip(view_images[v], 0, 1))
+        axes[0, v].set_title(f"template view {v + 1}", fontsize=8)
+    size = images.shape[1]
+    artist = None
+    for r, (i, k) in enumerate(rows, start=1):
+        for v in range(m):
+            ax = axes[r, v]
+            ax.imshow(np.clip(images[i], 0, 1))
+            artist = ax.imshow(maps[i, v, k], cmap="magma", alpha=0.6, vmin=0.0, vmax=vmax,
+                               extent=(0, size, size, 0), interpolation="nearest")
+            if visible[i, k]:
+                ax.plot(keypoints[i, k, 0], keypoints[i, k, 1], "wx", ms=7, mew=2)
+            if v == 0:
+                ax.set_title(f"image {i}: {names[k]}", fontsize=7, loc="left")
+    fig.colorbar(artist, ax=axes[1:].ravel().tolist(), shrink=0.6, label="map probability")
+    fig.savefig(path, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
+def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
+                            per_image: Mapping[str, np.ndarray], *, test: Mapping[str, np.ndarray],
+                            views: Mapping[str, np.ndarray], category: str) -> Path:
+    """Write report.json, report.md, per_image.npz and maps.png under ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "report.json",
+                  lambda p: Path(p).write_text(json.dumps(metrics, indent=2, sort_keys=True)))
+    _atomic_write(out / "report.md", lambda p: Path(p).write_text(format_markdown(metrics)))
+    arrays = {k: v for k, v in per_image.items() if k != "sample_maps"}
+    def save_npz(p):
+        with open(p, "wb") as f:
+            np.savez(f, **arrays)
+
+    _atomic_write(out / "per_image.npz", save_npz)
+    schema = get_schema(category)
+    maps = per_image["sample_maps"]
+    shown = [k for k in (0, 2, 8) if k < schema.num_keypoints] or [0]
+    _atomic_write(out / "maps.png", lambda p: plot_maps(
+        np.asarray(test["image"][:maps.shape[0]]), maps,
+        np.asarray(test["keypoints"][:maps.shape[0]]),
+        np.asarray(test["keypoint_visible"][:maps.shape[0]], bool),
+        np.asarray(views["image"]), shown, schema.names, Path(p)))
+    return out
+
+
+def evaluate_descriptor_workdir(config, workdir: str | Path, data, graphdef, state
+                                ) -> dict[str, Any]:
+    """Score a trained stage-1 encoder on the test split and write ``<workdir>/descriptor_report``.
+
+    Returns the metrics (as written to report.json).
+    """
+    from flax import nnx
+
+    @jax.jit
+    def encode(images):
+        return nnx.merge(graphdef, state.params, state.rest)(images)
+
+    test = data.split_arrays("test")
+    stride = int(nnx.merge(graphdef, state.params, state.rest).stride)
+    metrics, per_image = evaluate_descriptors(
+        encode, test, data.template_pool, data.template_views, category=str(config.category),
+        stride=stride, temperature=float(config.model.correspondence.temperature),
+        seed=int(config.seed))
+    write_descriptor_report(Path(workdir) / REPORT_DIR, metrics, per_image, test=test,
+                            views=data.template_views, category=str(config.category))
+    return metrics

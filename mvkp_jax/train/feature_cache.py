@@ -1,0 +1,186 @@
+"""Stage 2 with a frozen encoder on cached descriptor maps.
+
+With the descriptor network frozen (the authors' stage 2), neither the query descriptor maps
+nor the template keypoint descriptors change during training. So each pose-labelled image is
+encoded once, and a train step runs only the correspondence maps and the pose network.
+
+Augmentation stays, drawn ahead of time: the cache holds K copies of every image's map,
+copy 0 from the clean image and copies 1..K-1 from independent draws of the stage's
+augmentation (colour scaling, down-up resizing; ``train.augment``). Each training example
+picks one copy at random. With K = 1 there is no augmentation.
+
+Maps are stored as float16: the descriptors are unit-norm (entries in [-1, 1]), where
+float16's rounding (<= 2^-11 relative) moves the correspondence logits by ~1e-3 of their
+range; ``tests/test_feature_cache.py`` bounds the effect on the pose logits.
+
+The cache lives in ``<workdir>/cache/`` under a key hashed from everything it depends on:
+the encoder's parameters and batch statistics, the template descriptors, the images and
+angles, the image size, K, the augmentation settings and the seed. Any change gives a new
+key, so a stale cache is never read; a cache file that does not load is rebuilt.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import logging
+from flax import nnx
+
+from mvkp_jax.data.sampling import Dataset
+from mvkp_jax.train.augment import augment_images
+
+CACHE_DIR = "cache"
+DTYPES = {"float16": np.float16, "bfloat16": jnp.bfloat16, "float32": np.float32}
+
+
+def _update(h, array) -> None:
+    a = np.ascontiguousarray(np.asarray(array))
+    h.update(str((a.dtype.str, a.shape)).encode())
+    h.update(a.tobytes())
+
+
+def tree_digest(tree) -> str:
+    """sha256 of every leaf of a pytree (arrays by dtype, shape and bytes), in path order."""
+    h = hashlib.sha256()
+    for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+        h.update(jax.tree_util.keystr(path).encode())
+        _update(h, leaf)
+    return h.hexdigest()
+
+
+def dataset_digest(dataset: Dataset, chunk: int = 512) -> tuple[str, dict[str, np.ndarray]]:
+    """(sha256 of every image and angle, the arrays themselves) of a pose dataset."""
+    h = hashlib.sha256()
+    images, angles = [], []
+    for start in range(0, len(dataset), chunk):
+        batch = dataset.batch(np.arange(start, min(start + chunk, len(dataset))))
+        _update(h, batch["image"])
+        _update(h, batch["angles"])
+        images.append(batch["image"])
+        angles.append(batch["angles"])
+    return h.hexdigest(), {"image": np.concatenate(images), "angles": np.concatenate(angles)}
+
+
+def cache_key(*, encoder_state, template_desc, data_digest: str, image_size: int, copies: int,
+              augment: Mapping[str, Any] | None, seed: int, dtype: str) -> str:
+    """The name of the cache of these inputs: any change to one gives another key."""
+    h = hashlib.sha256()
+    h.update(tree_digest(encoder_state).encode())
+    _update(h, template_desc)
+    h.update(json.dumps({"data": data_digest, "image_size": int(image_size),
+                         "copies": int(copies), "seed": int(seed), "dtype": dtype,
+                         "augment": {k: list(v) if isinstance(v, (tuple, list)) else v
+                                     for k, v in sorted((augment or {}).items())}},
+                        sort_keys=True).encode())
+    return h.hexdigest()[:24]
+
+
+def encode_copies(encode: Callable[[jax.Array], jax.Array], images: np.ndarray, *, copies: int,
+                  augment: Mapping[str, Any] | None, seed: int, dtype: str,
+                  batch_size: int = 32) -> np.ndarray:
+    """(K, n, h, w, d) maps: copy 0 of the clean images, copies 1.. of augmented draws.
+
+    ``encode``: (B, H, W, 3) -> (B, h, w, d), run at a fixed batch size (one compilation).
+    """
+    if copies < 1:
+        raise ValueError(f"copies must be >= 1; got {copies}")
+    if copies > 1 and not augment:
+        raise ValueError("copies > 1 needs augmentation settings (every copy would be equal)")
+    aug = jax.jit(lambda key, x: augment_images(key, x, **augment)) if augment else None
+    out = None
+    n = len(images)
+    for k in range(copies):
+        for start in range(0, n, batch_size):
+            chunk = images[start:start + batch_size]
+            pad = batch_size - len(chunk)
+            x = jnp.asarray(np.concatenate([chunk, np.zeros((pad, *chunk.shape[1:]),
+                                                            chunk.dtype)]) if pad else chunk)
+            if k > 0:
+                x = aug(jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), k), start), x)
+            maps = np.asarray(encode(x))[:batch_size - pad]
+            if out is None:
+                out = np.empty((copies, n, *maps.shape[1:]), DTYPES[dtype])
+            out[k, start:start + len(maps)] = maps.astype(DTYPES[dtype])
+    return out
+
+
+def _save_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_or_build(workdir: str | Path, key: str, build: Callable[[], dict[str, np.ndarray]]
+                  ) -> tuple[dict[str, np.ndarray], bool]:
+    """(arrays, built) for cache ``key`` in ``<workdir>/cache``; built=False when read back."""
+    path = Path(workdir) / CACHE_DIR / f"stage2_features_{key}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as f:
+                return {k: f[k] for k in f.files}, False
+        except (OSError, ValueError, EOFError) as err:
+            logging.warning("rebuilding %s: unreadable (%s)", path, err)
+    arrays = build()
+    _save_atomic(path, arrays)
+    return arrays, True
+
+
+def make_cached_pose_loss_fn(pose_loss_fn: Callable[..., tuple], bins
+                             ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
+    """``loss_fn(model, batch, key)`` on a batch of cached maps.
+
+    batch: ``query_desc`` (B, h, w, d) (any float dtype), ``angles`` (B, 3) degrees and
+    ``template_desc`` (m, N, d). The encoder is not called: it is frozen.
+    """
+
+    def loss_fn(model, batch, key):
+        query_desc = batch["query_desc"].astype(jnp.float32)
+        logits = model.pose_logits(query_desc, batch["template_desc"],
+                                   batch.get("template_mask"), train=True, key=key)
+        return pose_loss_fn(logits, batch["angles"], bins)
+
+    return loss_fn
+
+
+class CachedPoseFeatures:
+    """The cached maps of a pose dataset, and its batches for step ``step``.
+
+    Args:
+      features: (K, n, h, w, d); angles: (n, 3).
+      batch_size, seed: as the uncached stage (``sampling.indices_for_step``).
+    """
+
+    def __init__(self, features: np.ndarray, angles: np.ndarray, *, batch_size: int, seed: int):
+        if features.shape[1] != len(angles):
+            raise ValueError(f"features hold {features.shape[1]} images, angles {len(angles)}")
+        self.features, self.angles = features, angles
+        self.batch_size, self.seed = int(batch_size), int(seed)
+
+    @property
+    def copies(self) -> int:
+        return self.features.shape[0]
+
+    def batch(self, step: int, rows: Callable[[np.ndarray], np.ndarray] = lambda i: i
+              ) -> dict[str, np.ndarray]:
+        from mvkp_jax.data.sampling import indices_for_step
+
+        idx = rows(indices_for_step(self.features.shape[1], step, self.batch_size,
+                                    seed=self.seed))
+        copy = np.random.default_rng([self.seed, 17, int(step)]).integers(0, self.copies,
+                                                                          len(idx))
+        return {"query_desc": self.features[copy, idx], "angles": self.angles[idx]}
