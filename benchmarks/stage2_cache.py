@@ -88,7 +88,7 @@ def build(config):
 def time_steps(steps, batches, state, *, rounds: int, repeat: int) -> dict[str, float]:
     """Median microseconds per step of each variant, over alternating rounds."""
     out = {k: [] for k in steps}
-    states = {k: state for k in steps}
+    states = {k: jax.tree.map(jnp.copy, state) for k in steps}  # the steps donate their state
 
     def runner(k):
         def run():

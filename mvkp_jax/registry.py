@@ -15,6 +15,8 @@ import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from mvkp_jax.errors import ConfigError
+
 
 def is_import_path(name: str) -> bool:
     return ":" in name
@@ -29,27 +31,27 @@ def resolve(name: str, registry: Mapping[str, Callable], kind: str) -> Callable:
     """The component ``name``: a registry entry, or the callable at ``module.path:attr``.
 
     Raises:
-      ValueError: unknown name (listing the valid ones), a module or attribute that cannot be
+      ConfigError (a ValueError): unknown name (listing the valid ones), a module or attribute that cannot be
         imported, or an attribute that is not callable; each message names ``kind``.
     """
     if not is_import_path(name):
         if name not in registry:
-            raise ValueError(f"unknown {kind} {name!r}; valid names: {sorted(registry)} or an "
+            raise ConfigError(f"unknown {kind} {name!r}; valid names: {sorted(registry)} or an "
                              "import path 'package.module:callable'")
         return registry[name]
     module_name, _, attr = name.rpartition(":")
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
-        raise ValueError(f"{kind} {name!r}: cannot import module {module_name!r} ({err})"
+        raise ConfigError(f"{kind} {name!r}: cannot import module {module_name!r} ({err})"
                          ) from err
     fn: Any = module
     for part in attr.split("."):
         fn = getattr(fn, part, None)
         if fn is None:
-            raise ValueError(f"{kind} {name!r}: module {module_name!r} has no {attr!r}")
+            raise ConfigError(f"{kind} {name!r}: module {module_name!r} has no {attr!r}")
     if not callable(fn):
-        raise ValueError(f"{kind} {name!r} is a {type(fn).__name__}, not a callable")
+        raise ConfigError(f"{kind} {name!r} is a {type(fn).__name__}, not a callable")
     return fn
 
 
@@ -73,6 +75,6 @@ def bind(fn: Callable, kwargs: Mapping[str, Any], *, kind: str, name: str) -> Ca
     accepted = accepted_keywords(fn)
     unknown = [] if accepted is None else sorted(set(kwargs) - set(accepted))
     if unknown:
-        raise ValueError(f"{kind} {name!r} got unknown hyper-parameters {unknown}; "
+        raise ConfigError(f"{kind} {name!r} got unknown hyper-parameters {unknown}; "
                          f"valid: {accepted}")
     return functools.partial(fn, **dict(kwargs))

@@ -308,3 +308,25 @@ def test_max_pool_matches_torch(torch_reference, name, k, s, p, ceil):
     x = jnp.asarray(inputs["pool_input"].transpose(0, 2, 3, 1))
     got = np.asarray(max_pool(x, k, s, p, ceil_mode=ceil)).transpose(0, 3, 1, 2)
     np.testing.assert_array_equal(got, out[f"pool/{name}"])
+
+
+def test_authors_fidelity_options_build_their_layers():
+    """c5_kernel=5 (Caffe GoogLeNet) and a 3-conv affine predictor (the authors' conv-STN)."""
+    from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
+    from mvkp_jax.models.googlenet_weights import load_torchvision_googlenet
+
+    enc = DescriptorEncoder(EncoderConfig(width=0.125, descriptor_dim=8, c5_kernel=5,
+                                          stn_loc_convs=3), rngs=nnx.Rngs(0))
+    for block in (enc.inception3a, enc.inception3b):
+        assert block.branch3[1].conv.kernel.value.shape[:2] == (5, 5)
+        assert block.branch2[1].conv.kernel.value.shape[:2] == (3, 3)
+    assert enc.inception4a.branch3[1].kernel == 5
+    assert len(enc.inception4a.branch3[1].loc.extra) == 1  # hidden, 1 extra, out: 3 convs
+    x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1, 32, 32, 3)), jnp.float32)
+    out = enc(x)
+    assert out.shape == (1, 8, 8, 8)
+    np.testing.assert_allclose(jnp.linalg.norm(out, axis=-1), 1.0, rtol=1e-5)
+    with pytest.raises(ValueError, match="c5_kernel=3"):
+        load_torchvision_googlenet({}, enc)
+    with pytest.raises(ValueError, match="c5_kernel"):
+        EncoderConfig(c5_kernel=7)

@@ -57,10 +57,14 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.encoder.width = 0.25
     c.model.encoder.descriptor_dim = 64
     c.model.encoder.use_conv_stn = True
+    # torchvision's "5x5" Inception branch is 3x3 (its weights need 3); the authors' is 5.
+    c.model.encoder.c5_kernel = 3
+    c.model.encoder.stn_loc_convs = 2  # the authors' affine predictor has 3 convs
     c.model.encoder.pretrained = ""  # torchvision googlenet state_dict exported as .npz
     c.model.correspondence = ml_collections.ConfigDict()
     c.model.correspondence.variant = "softmax"
     c.model.correspondence.temperature = 0.05
+    c.model.correspondence.resize_to = 0  # "authors" variant: resize maps to this side (0: no)
     c.model.pose = ml_collections.ConfigDict()
     c.model.pose.width = 0.25
     c.model.pose.use_query_branch = True
@@ -82,6 +86,11 @@ def get_config() -> ml_collections.ConfigDict:
     # its callable, which a config file adds (absent: the callable's own defaults).
     c.descriptor.loss_kwargs = ml_collections.ConfigDict(
         {name: _loss_section(name) for name in losses.LOSSES})
+    # The authors' mining (every hard negative, radius 4/56 of the map) trained from scratch
+    # at 96 px gave val PCK@8 0.077 after 500 of 1,000 steps against 0.212 for this rule
+    # (RESULTS.md, "Stage 1"): the CPU configs keep it; `paper` uses the authors'.
+    c.descriptor.loss_kwargs.contrastive.update(
+        {"hard_fraction": 0.5, "hard_min_cells": 4.0, "random_min_cells": 0.0})
     # Correspondences per pair: "skeleton" (the paper's proxy-dense skeleton points) or
     # "dense" (plus the template's surface points carried onto each procedural model,
     # mvkp_jax.dense_surface; synthetic data only).

@@ -12,7 +12,13 @@ def get_config():
     c.model.encoder.width = 1.0
     c.model.encoder.descriptor_dim = 128
     c.model.pose.width = 1.0
+    c.model.encoder.c5_kernel = 5       # Caffe GoogLeNet (set 3 to load torchvision weights)
+    c.model.encoder.stn_loc_convs = 3   # the authors' affine predictor
     c.model.correspondence.variant = "authors"
+    c.model.correspondence.resize_to = 28  # the authors resize the query map to 28 x 28
+    # The authors' hard-negative mining (the loss's own defaults; the CPU configs differ).
+    c.descriptor.loss_kwargs.contrastive.update(
+        {"hard_fraction": 1.0, "hard_min_cells": None, "random_min_cells": 1.0})
     c.descriptor.steps = 100_000
     c.descriptor.batch_size = 12
     c.descriptor.learning_rate = 9e-5

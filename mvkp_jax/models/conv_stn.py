@@ -91,15 +91,24 @@ class AffinePredictor(nnx.Module):
     identity everywhere while its gradient is non-zero.
     """
 
-    def __init__(self, in_ch: int, hidden: int = 32, *, rngs: nnx.Rngs) -> None:
+    def __init__(self, in_ch: int, hidden: int = 32, *, num_convs: int = 2,
+                 rngs: nnx.Rngs) -> None:
+        if num_convs < 2:
+            raise ValueError(f"the affine predictor needs >= 2 convs; got {num_convs}")
         self.hidden = nnx.Conv(in_ch, hidden, (1, 1), rngs=rngs)
+        # The authors' predictor has 3 convs (num_convs=3); the extra ones sit in between.
+        self.extra = nnx.List([nnx.Conv(hidden, hidden, (1, 1), rngs=rngs)
+                               for _ in range(num_convs - 2)])
         self.out = nnx.Conv(hidden, 4, (1, 1), kernel_init=nnx.initializers.zeros,
                             bias_init=lambda *_: jnp.asarray(IDENTITY_THETA, jnp.float32),
                             rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """x: (B, H, W, C) -> theta (B, H, W, 2, 2)."""
-        t = self.out(jax.nn.relu(self.hidden(x)))
+        h = jax.nn.relu(self.hidden(x))
+        for conv in self.extra:
+            h = jax.nn.relu(conv(h))
+        t = self.out(h)
         return t.reshape(t.shape[:-1] + (2, 2))
 
 
@@ -114,13 +123,14 @@ class ConvSTNBN(nnx.Module):
       out_ch: output channels.
       kernel: patch / kernel size k.
       loc_hidden: hidden width of the affine predictor.
+      loc_convs: 1x1 convs of the affine predictor (2 here by default; the authors used 3).
       rngs: parameter initialisation keys.
     """
 
     def __init__(self, in_ch: int, out_ch: int, kernel: int, *, loc_hidden: int = 32,
-                 rngs: nnx.Rngs) -> None:
+                 loc_convs: int = 2, rngs: nnx.Rngs) -> None:
         self.kernel = kernel
-        self.loc = AffinePredictor(in_ch, loc_hidden, rngs=rngs)
+        self.loc = AffinePredictor(in_ch, loc_hidden, num_convs=loc_convs, rngs=rngs)
         self.conv = nnx.Conv(in_ch, out_ch, (kernel, kernel), strides=kernel,
                              padding="VALID", use_bias=False, rngs=rngs)
         self.bn = nnx.BatchNorm(out_ch, momentum=BN_MOMENTUM, epsilon=BN_EPSILON, rngs=rngs)
@@ -131,6 +141,7 @@ class ConvSTNBN(nnx.Module):
         return jax.nn.relu(self.bn(self.conv(grid), use_running_average=not train))
 
 
-def conv_stn_block(in_ch: int, out_ch: int, kernel: int, rngs: nnx.Rngs) -> ConvSTNBN:
+def conv_stn_block(in_ch: int, out_ch: int, kernel: int, rngs: nnx.Rngs, *,
+                   loc_convs: int = 2) -> ConvSTNBN:
     """``layers.SpatialBlockFactory`` that builds a ``ConvSTNBN``."""
-    return ConvSTNBN(in_ch, out_ch, kernel, rngs=rngs)
+    return ConvSTNBN(in_ch, out_ch, kernel, loc_convs=loc_convs, rngs=rngs)

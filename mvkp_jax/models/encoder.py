@@ -22,6 +22,7 @@ trained on. 'imagenet' applies the plain mean/std normalisation instead.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Literal
 
 import jax
@@ -53,6 +54,10 @@ class EncoderConfig:
       input_size: the square input size this preset is meant for (images of any size work).
       input_norm: 'inception' (2 x - 1, matches converted torchvision weights) or 'imagenet'.
       eps: added to the squared norm before the L2 normalisation (all-zero safe).
+      c5_kernel: kernel of the Inception blocks' "5x5" branch. torchvision's GoogLeNet uses 3
+        there (so its converted weights need 3, the default); the authors' Caffe GoogLeNet
+        uses 5 (the ``paper`` config, trained from scratch).
+      stn_loc_convs: 1x1 convs of the conv-STN's affine predictor (2; the authors used 3).
     """
 
     width: float = 0.25
@@ -61,8 +66,13 @@ class EncoderConfig:
     input_size: int = 96
     input_norm: Literal["inception", "imagenet"] = "inception"
     eps: float = 1e-12
+    c5_kernel: int = 3
+    stn_loc_convs: int = 2
 
     def __post_init__(self) -> None:
+        if self.c5_kernel not in (3, 5):
+            raise ValueError(f"c5_kernel must be 3 (torchvision) or 5 (Caffe); got "
+                             f"{self.c5_kernel}")
         if not self.width > 0:
             raise ValueError(f"width must be > 0, got {self.width}")
         if self.descriptor_dim < 1:
@@ -125,12 +135,14 @@ class DescriptorEncoder(nnx.Module):
         self.conv1 = ConvBN(3, ch(64), 7, stride=2, padding=3, rngs=rngs)
         self.conv2 = ConvBN(ch(64), ch(64), 1, rngs=rngs)
         self.conv3 = ConvBN(ch(64), ch(192), 3, padding=1, rngs=rngs)
-        self.inception3a = Inception(ch(192), *map(ch, _INCEPTION_3A), rngs=rngs)
+        k5 = config.c5_kernel
+        self.inception3a = Inception(ch(192), *map(ch, _INCEPTION_3A), c5_kernel=k5, rngs=rngs)
         self.inception3b = Inception(self.inception3a.out_ch, *map(ch, _INCEPTION_3B),
-                                     rngs=rngs)
-        spatial = conv_stn_block if config.use_conv_stn else conv_bn_same
+                                     c5_kernel=k5, rngs=rngs)
+        spatial = (functools.partial(conv_stn_block, loc_convs=config.stn_loc_convs)
+                   if config.use_conv_stn else conv_bn_same)
         self.inception4a = Inception(self.inception3b.out_ch, *map(ch, _INCEPTION_4A),
-                                     spatial_block=spatial, rngs=rngs)
+                                     c5_kernel=k5, spatial_block=spatial, rngs=rngs)
         self.feature_dim = self.inception4a.out_ch
         self.head = nnx.Conv(self.feature_dim, config.descriptor_dim, (1, 1), rngs=rngs)
 

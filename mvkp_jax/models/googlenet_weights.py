@@ -96,6 +96,10 @@ def load_torchvision_googlenet(source: str | Path | Mapping[str, np.ndarray],
         ``model`` is left unchanged.
       FileNotFoundError: ``source`` is a path that does not exist.
     """
+    if model.config.c5_kernel != 3:
+        raise ValueError(f"torchvision's GoogLeNet has 3x3 kernels in the '5x5' Inception "
+                         f"branch; this encoder has c5_kernel={model.config.c5_kernel}: set "
+                         "model.encoder.c5_kernel=3 to load its weights")
     state_dict = read_state_dict(source)
     where = "state_dict" if isinstance(source, Mapping) else str(source)
     strict = model.config.width == 1.0 if strict is None else strict

@@ -26,7 +26,9 @@ def encoder_config(config: ml_collections.ConfigDict) -> EncoderConfig:
     e = config.model.encoder
     return EncoderConfig(width=float(e.width), descriptor_dim=int(e.descriptor_dim),
                          use_conv_stn=bool(e.use_conv_stn),
-                         input_size=int(config.data.image_size))
+                         input_size=int(config.data.image_size),
+                         c5_kernel=int(e.get("c5_kernel", 3)),
+                         stn_loc_convs=int(e.get("stn_loc_convs", 2)))
 
 
 def pose_bins(config: ml_collections.ConfigDict) -> PoseBins:
