@@ -11,7 +11,8 @@ import pytest
 from mvkp_jax import runtime
 
 REPO = Path(__file__).resolve().parents[1]
-MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "report"]
+MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "report",
+           "compare_losses"]
 
 
 def _docstring_lines(source: str) -> list[str]:

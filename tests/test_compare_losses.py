@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import compare_losses
+from experiments import compare_plan
 from mvkp_jax import losses
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,5 +64,5 @@ def test_bad_import_path_fails_before_training(tmp_path):
 
 
 def test_variant_names_are_folder_safe():
-    assert compare_losses.variant_name("pkg.mod:my_loss", "dense") == "my_loss-dense"
-    assert compare_losses.variant_name("contrastive", "skeleton") == "contrastive-skeleton"
+    assert compare_plan.variant_name("pkg.mod:my_loss", "dense") == "my_loss-dense"
+    assert compare_plan.variant_name("contrastive", "skeleton") == "contrastive-skeleton"

@@ -16,6 +16,8 @@ def get_config():
     c.data.num_train = 5000
     c.data.num_val = 300
     c.data.num_test = 600
+    c.data.num_test_ood = 600
+    c.data.num_test_appearance = 600
     c.data.num_template_renders = 1500
     c.model.encoder.width = 0.25
     c.descriptor.steps = 2500

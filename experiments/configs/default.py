@@ -36,10 +36,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.num_train = 1200
     c.data.num_val = 150
     c.data.num_test = 300
-    # Shifted test splits of the synthetic set, scored beside `test` when > 0 (issue 19):
-    # held-out styles (e.g. office chairs, stools) and held-out appearance.
-    c.data.num_test_ood = 0
-    c.data.num_test_appearance = 0
+    # Shifted test splits of the synthetic set, scored beside `test` in every report (0: off):
+    # held-out styles never seen in training (office chairs, stools: the out-of-family gap)
+    # and held-out textures, lights and photographs (the appearance gap).
+    c.data.num_test_ood = 300
+    c.data.num_test_appearance = 300
     c.data.num_template_renders = 400  # the authors used 8,000 per class
     c.data.regime = "N"  # N: real-like only; D: adds clean renders of other instances
     c.data.num_clean_renders = 1200

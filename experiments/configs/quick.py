@@ -10,6 +10,8 @@ def get_config():
     c.data.num_train = 400
     c.data.num_val = 60
     c.data.num_test = 120
+    c.data.num_test_ood = 120
+    c.data.num_test_appearance = 120
     c.data.num_template_renders = 120
     c.descriptor.steps = 300
     c.descriptor.eval_every = 0

@@ -10,6 +10,8 @@ def get_config():
     c.data.num_train = 24
     c.data.num_val = 8
     c.data.num_test = 8
+    c.data.num_test_ood = 8
+    c.data.num_test_appearance = 8
     c.data.num_template_renders = 16
     c.data.num_clean_renders = 16
     c.model.encoder.width = 0.125

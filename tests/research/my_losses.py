@@ -25,3 +25,26 @@ def nearest_far_hinge(desc1, desc2, points1, points2, valid, key, *, stride, mar
     per_point = ((f1 - f2) ** 2).sum(-1) + jax.nn.relu(margin - jnp.sqrt(hardest + 1e-12)) ** 2
     n = jnp.maximum(valid.sum(), 1)
     return jnp.where(valid, per_point, 0.0).sum() / n, {"hardest": hardest.mean()}
+
+
+def halved_cross_entropy(logits, angles, bins, *, scale=0.5):
+    """A pose loss of the ``(logits, angles, bins) -> (loss, aux)`` signature."""
+    from mvkp_jax.losses.pose import pose_loss
+
+    loss, aux = pose_loss(logits, angles, bins, kind="cross_entropy")
+    return scale * loss, aux
+
+
+def plain_sgd(learning_rate, weight_decay=0.0, **kwargs):
+    """An optimiser factory ``(lr or schedule, **kw) -> optax.GradientTransformation``."""
+    import optax
+
+    del weight_decay
+    return optax.sgd(learning_rate, **kwargs)
+
+
+def halving_schedule(learning_rate, steps, *, every=2):
+    """A schedule factory ``(lr, steps, **kw) -> optax.Schedule``: halve every ``every``."""
+    import optax
+
+    return optax.exponential_decay(learning_rate, every, 0.5, staircase=True)

@@ -1,0 +1,101 @@
+"""How ``experiments.compare_losses`` names, compares and tabulates its variants; no flags, so
+importable anywhere (beside other entry points in one process)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from mvkp_jax import registry
+
+
+def variant_name(loss: str, supervision: str) -> str:
+    """A folder-safe name: ``contrastive/skeleton``-> ``contrastive-skeleton``."""
+    return re.sub(r"[^A-Za-z0-9_]+", "_", registry.short_name(loss)) + f"-{supervision}"
+
+
+def paired_ratio_difference(a: dict, b: dict, key: str, count_key: str, seed: int = 0
+                            ) -> dict[str, float]:
+    """Ratio of A minus ratio of B (e.g. PCK), bootstrap over the same images, 95% interval."""
+    import numpy as np
+    from scipy import stats
+
+    ha, ca = np.asarray(a[key], float), np.asarray(a[count_key], float)
+    hb, cb = np.asarray(b[key], float), np.asarray(b[count_key], float)
+
+    def diff(ha, ca, hb, cb, axis=-1):
+        return (ha.sum(axis) / np.maximum(ca.sum(axis), 1e-12)
+                - hb.sum(axis) / np.maximum(cb.sum(axis), 1e-12))
+
+    res = stats.bootstrap((ha, ca, hb, cb), diff, paired=True, vectorized=True, axis=-1,
+                          n_resamples=2000, confidence_level=0.95, method="percentile",
+                          rng=np.random.default_rng(seed))
+    return {"difference": float(diff(ha, ca, hb, cb)), "low": float(res.confidence_interval.low),
+            "high": float(res.confidence_interval.high)}
+
+
+METRICS = (("pck_4", "pck_4_hits", "pck_count"), ("pck_8", "pck_8_hits", "pck_count"),
+           ("pck_16", "pck_16_hits", "pck_count"),
+           ("keypoint_identity", "identity_hits", "identity_count"))
+
+
+def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], title: str
+              ) -> str:
+    """Write table.md, results.json and compare.png; returns the markdown table."""
+    names = list(results)
+    ref = names[0]
+    lines = [f"# {title}", "",
+             "| variant | PCK@4 | PCK@8 | PCK@16 | keypoint identity | view distinctness (JS bits) |",
+             "|---|---|---|---|---|---:|"]
+    for n in names:
+        r = results[n]
+        cells = [f"{r[k]['value']:.3f} [{r[k]['low']:.3f}, {r[k]['high']:.3f}]"
+                 for k, _, _ in METRICS]
+        lines.append(f"| {n} | " + " | ".join(cells)
+                     + f" | {r['view_distinctness_js_bits']:.3f} |")
+    differences = {}
+    if len(names) > 1:
+        lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over the same "
+                       f"{results[ref]['num_images']} test images):"), "",
+                  "| variant minus " + ref + " | PCK@4 | PCK@8 | PCK@16 | keypoint identity |",
+                  "|---|---|---|---|---|"]
+        for n in names[1:]:
+            differences[n] = {k: paired_ratio_difference(per_image[n], per_image[ref], hk, ck)
+                              for k, hk, ck in METRICS}
+            cells = [f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
+                     for d in differences[n].values()]
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    table = "\n".join(lines) + "\n"
+    (root / "table.md").write_text(table)
+    (root / "results.json").write_text(json.dumps(
+        {"metrics": results, f"minus {ref}": differences}, indent=2, sort_keys=True))
+    _plot(root / "compare.png", results, title)
+    return table
+
+
+def _plot(path: Path, results: dict[str, dict], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = list(results)
+    keys = [k for k, _, _ in METRICS]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(keys) * max(1, len(names)) / 3, 3.6))
+    width = 0.8 / len(names)
+    for i, n in enumerate(names):
+        vals = np.array([results[n][k]["value"] for k in keys])
+        err = np.array([[results[n][k]["value"] - results[n][k]["low"] for k in keys],
+                        [results[n][k]["high"] - results[n][k]["value"] for k in keys]])
+        ax.bar(np.arange(len(keys)) + (i - (len(names) - 1) / 2) * width, vals, width,
+               yerr=err, capsize=2, label=n)
+    ax.set_xticks(np.arange(len(keys)), keys)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("fraction (95% interval)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
