@@ -20,9 +20,6 @@ writes ``report.json``, ``report.md``, ``per_image.npz`` (for paired comparisons
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from mvkp_jax import correspondence
+from mvkp_jax import atomic, correspondence
 from mvkp_jax.keypoints import get_schema
 
 REPORT_DIR = "descriptor_report"
@@ -204,17 +201,6 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     return metrics, per_image
 
 
-def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report") -> str:
     summary = (f"{metrics['num_images']} held-out test images, {metrics['num_points']} skeleton "
                f"points; {metrics['num_views']} template views. 95% bootstrap intervals over "
@@ -280,24 +266,18 @@ def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
                             views: Mapping[str, np.ndarray], category: str) -> Path:
     """Write report.json, report.md, per_image.npz and maps.png under ``out_dir``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "report.json",
-                  lambda p: Path(p).write_text(json.dumps(metrics, indent=2, sort_keys=True)))
-    _atomic_write(out / "report.md", lambda p: Path(p).write_text(format_markdown(metrics)))
-    arrays = {k: v for k, v in per_image.items() if k != "sample_maps"}
-    def save_npz(p):
-        with open(p, "wb") as f:
-            np.savez(f, **arrays)
-
-    _atomic_write(out / "per_image.npz", save_npz)
+    atomic.write_json(out / "report.json", metrics, indent=2, sort_keys=True)
+    atomic.write_text(out / "report.md", format_markdown(metrics))
+    atomic.save_npz(out / "per_image.npz",
+                    {k: v for k, v in per_image.items() if k != "sample_maps"})
     schema = get_schema(category)
     maps = per_image["sample_maps"]
     shown = [k for k in (0, 2, 8) if k < schema.num_keypoints] or [0]
-    _atomic_write(out / "maps.png", lambda p: plot_maps(
+    atomic.write_atomic(out / "maps.png", lambda p: plot_maps(
         np.asarray(test["image"][:maps.shape[0]]), maps,
         np.asarray(test["keypoints"][:maps.shape[0]]),
         np.asarray(test["keypoint_visible"][:maps.shape[0]], bool),
-        np.asarray(views["image"]), shown, schema.names, Path(p)))
+        np.asarray(views["image"]), shown, schema.names, p))
     return out
 
 

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,7 @@ import numpy as np
 from absl import logging
 from flax import nnx
 
+from mvkp_jax import atomic
 from mvkp_jax.data.sampling import Dataset
 from mvkp_jax.train.augment import augment_images
 
@@ -113,18 +112,6 @@ def encode_copies(encode: Callable[[jax.Array], jax.Array], images: np.ndarray, 
     return out
 
 
-def _save_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def load_or_build(workdir: str | Path, key: str, build: Callable[[], dict[str, np.ndarray]]
                   ) -> tuple[dict[str, np.ndarray], bool]:
     """(arrays, built) for cache ``key`` in ``<workdir>/cache``; built=False when read back."""
@@ -136,7 +123,7 @@ def load_or_build(workdir: str | Path, key: str, build: Callable[[], dict[str, n
         except (OSError, ValueError, EOFError) as err:
             logging.warning("rebuilding %s: unreadable (%s)", path, err)
     arrays = build()
-    _save_atomic(path, arrays)
+    atomic.save_npz(path, arrays)
     return arrays, True
 
 
