@@ -225,17 +225,21 @@ def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
               names: Sequence[str], path: Path) -> Path:
     """Rows: (test image, keypoint); columns: the m template views' maps over the image.
 
-    One colour scale for the whole figure (a colour bar on the right); the true keypoint in
-    the test image is a white cross where it is visible.
+    One colour scale for the whole figure (square-root, a colour bar on the right); the true
+    keypoint in the test image is a white cross where it is visible.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from matplotlib.colors import PowerNorm
+
     n_img, m = maps.shape[0], maps.shape[1]
     rows = [(i, k) for i in range(n_img) for k in keypoint_ids]
     vmax = max(float(maps[:, :, list(keypoint_ids)].max()), 1e-12)
+    # One scale for all maps; the square-root norm keeps flat maps visible beside peaked ones.
+    norm = PowerNorm(0.5, vmin=0.0, vmax=vmax)
     fig, axes = plt.subplots(len(rows) + 1, m, figsize=(2.0 * m + 1.0, 2.0 * (len(rows) + 1)),
                              squeeze=False)
     for ax in axes.flat:
@@ -249,13 +253,14 @@ def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
         for v in range(m):
             ax = axes[r, v]
             ax.imshow(np.clip(images[i], 0, 1))
-            artist = ax.imshow(maps[i, v, k], cmap="magma", alpha=0.6, vmin=0.0, vmax=vmax,
+            artist = ax.imshow(maps[i, v, k], cmap="magma", alpha=0.6, norm=norm,
                                extent=(0, size, size, 0), interpolation="nearest")
             if visible[i, k]:
                 ax.plot(keypoints[i, k, 0], keypoints[i, k, 1], "wx", ms=7, mew=2)
             if v == 0:
                 ax.set_title(f"image {i}: {names[k]}", fontsize=7, loc="left")
-    fig.colorbar(artist, ax=axes[1:].ravel().tolist(), shrink=0.6, label="map probability")
+    fig.colorbar(artist, ax=axes[1:].ravel().tolist(), shrink=0.6,
+                 label="map probability (square-root scale)")
     fig.savefig(path, dpi=90, format="png")
     plt.close(fig)
     return path
