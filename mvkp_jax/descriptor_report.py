@@ -232,7 +232,6 @@ def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     from matplotlib.colors import PowerNorm
 
     n_img, m = maps.shape[0], maps.shape[1]
@@ -298,8 +297,10 @@ def evaluate_descriptor_workdir(config, workdir: str | Path, data, graphdef, sta
     def encode(images):
         return nnx.merge(graphdef, state.params, state.rest)(images)
 
+    from mvkp_jax.models.encoder import DescriptorEncoder
+
     test = data.split_arrays("test")
-    stride = int(nnx.merge(graphdef, state.params, state.rest).stride)
+    stride = DescriptorEncoder.stride
     metrics, per_image = evaluate_descriptors(
         encode, test, data.template_pool, data.template_views, category=str(config.category),
         stride=stride, temperature=float(config.model.correspondence.temperature),

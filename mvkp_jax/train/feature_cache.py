@@ -34,7 +34,7 @@ from absl import logging
 from flax import nnx
 
 from mvkp_jax import atomic
-from mvkp_jax.data.sampling import Dataset
+from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.train.augment import augment_images
 
 CACHE_DIR = "cache"
@@ -164,8 +164,6 @@ class CachedPoseFeatures:
 
     def batch(self, step: int, rows: Callable[[np.ndarray], np.ndarray] = lambda i: i
               ) -> dict[str, np.ndarray]:
-        from mvkp_jax.data.sampling import indices_for_step
-
         idx = rows(indices_for_step(self.features.shape[1], step, self.batch_size,
                                     seed=self.seed))
         copy = np.random.default_rng([self.seed, 17, int(step)]).integers(0, self.copies,
