@@ -30,6 +30,7 @@ import numpy as np
 from scipy import stats
 
 from mvkp_jax import atomic, correspondence
+from mvkp_jax.batching import map_batches
 from mvkp_jax.keypoints import get_schema
 
 REPORT_DIR = "descriptor_report"
@@ -40,14 +41,7 @@ EncodeFn = Callable[[np.ndarray], np.ndarray]
 def encode_batched(encode: Callable[[jax.Array], jax.Array], images: np.ndarray,
                    batch_size: int = 32) -> np.ndarray:
     """``encode`` over (B, H, W, 3) images in fixed-size batches (one compilation): (B, h, w, d)."""
-    out = []
-    for start in range(0, len(images), batch_size):
-        chunk = images[start:start + batch_size]
-        pad = batch_size - len(chunk)
-        if pad:
-            chunk = np.concatenate([chunk, np.zeros((pad, *chunk.shape[1:]), chunk.dtype)])
-        out.append(np.asarray(encode(jnp.asarray(chunk)))[:batch_size - pad])
-    return np.concatenate(out)
+    return map_batches(encode, images, batch_size)
 
 
 def nearest_match_errors(desc1: np.ndarray, desc2: np.ndarray, points1: np.ndarray,

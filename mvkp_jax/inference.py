@@ -30,6 +30,7 @@ from absl import logging
 from flax import nnx
 
 from mvkp_jax import correspondence, image_files, preprocess, runtime
+from mvkp_jax.batching import map_batches
 from mvkp_jax.calibration import THRESHOLD_DEG, PlattCalibration
 from mvkp_jax.decoding import decode_angles, pose_score
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
@@ -234,19 +235,9 @@ class PoseEstimator:
         """Angles (B, 3) and raw scores (B,) of prepared crops, in chunks of ``batch_size``
         (the last padded, so one compilation serves every chunk); None: one pass."""
         size = batch_size or len(batch)
-        if size <= 0:
-            raise ValueError(f"batch_size must be positive; got {batch_size}")
-        angles, scores = [], []
-        for start in range(0, len(batch), size):
-            chunk = batch[start:start + size]
-            n = len(chunk)
-            if n < size:
-                chunk = np.concatenate([chunk, np.repeat(chunk[-1:], size - n, 0)])
-            a, s = self._decode_fn(self._state, jnp.asarray(chunk), self.template_desc,
-                                   float(self.half_width))
-            angles.append(np.asarray(a)[:n])
-            scores.append(np.asarray(s)[:n])
-        return np.concatenate(angles), np.concatenate(scores)
+        return map_batches(lambda x: tuple(self._decode_fn(self._state, x, self.template_desc,
+                                                           float(self.half_width))),
+                           batch, size)
 
     def _outputs(self, angles: np.ndarray, raw: np.ndarray) -> dict[str, np.ndarray]:
         conf = self.calibration(raw) if self.calibration is not None else raw

@@ -34,6 +34,7 @@ from absl import logging
 from flax import nnx
 
 from mvkp_jax import atomic
+from mvkp_jax.batching import map_batches
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.train.augment import augment_images
 
@@ -95,21 +96,18 @@ def encode_copies(encode: Callable[[jax.Array], jax.Array], images: np.ndarray, 
     if copies > 1 and not augment:
         raise ValueError("copies > 1 needs augmentation settings (every copy would be equal)")
     aug = jax.jit(lambda key, x: augment_images(key, x, **augment)) if augment else None
-    out = None
-    n = len(images)
+    out = []
     for k in range(copies):
-        for start in range(0, n, batch_size):
-            chunk = images[start:start + batch_size]
-            pad = batch_size - len(chunk)
-            x = jnp.asarray(np.concatenate([chunk, np.zeros((pad, *chunk.shape[1:]),
-                                                            chunk.dtype)]) if pad else chunk)
+        chunks = iter(range(0, len(images), batch_size))
+
+        def encode_copy(x, k=k, chunks=chunks):
+            start = next(chunks)  # map_batches calls once per chunk, in order
             if k > 0:
                 x = aug(jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), k), start), x)
-            maps = np.asarray(encode(x))[:batch_size - pad]
-            if out is None:
-                out = np.empty((copies, n, *maps.shape[1:]), DTYPES[dtype])
-            out[k, start:start + len(maps)] = maps.astype(DTYPES[dtype])
-    return out
+            return encode(x).astype(DTYPES[dtype])
+
+        out.append(map_batches(encode_copy, images, batch_size))
+    return np.stack(out)
 
 
 def load_or_build(workdir: str | Path, key: str, build: Callable[[], dict[str, np.ndarray]]

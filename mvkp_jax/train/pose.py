@@ -9,7 +9,8 @@ frozen encoder.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ import numpy as np
 from flax import nnx
 
 from mvkp_jax import correspondence
+from mvkp_jax.batching import map_batches
 from mvkp_jax.decoding import decode_angles
 from mvkp_jax.geometry import PoseBins
 from mvkp_jax.metrics import pose_errors_deg, viewpoint_metrics
@@ -78,16 +80,8 @@ def predict_angles(logits_fn: Callable[[jax.Array], Mapping[str, jax.Array]],
     The last batch is padded to ``batch_size`` so the function compiles once.
     Returns angles (N, 3) degrees and confidences (N,).
     """
-    angles, conf = [], []
-    for start in range(0, len(images), batch_size):
-        chunk = images[start:start + batch_size]
-        n = len(chunk)
-        if n < batch_size:
-            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
-        a, c = decode_angles(logits_fn(jnp.asarray(chunk)), bins, method=method)
-        angles.append(np.asarray(a)[:n])
-        conf.append(np.asarray(c)[:n])
-    return np.concatenate(angles), np.concatenate(conf)
+    return map_batches(lambda x: tuple(decode_angles(logits_fn(x), bins, method=method)),
+                       images, batch_size)
 
 
 def score_predictions(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, dict]:
