@@ -3,11 +3,10 @@ importable anywhere (beside other entry points in one process)."""
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
-from mvkp_jax import registry
+from mvkp_jax import atomic, registry
 
 
 def variant_name(loss: str, supervision: str) -> str:
@@ -35,9 +34,19 @@ def paired_ratio_difference(a: dict, b: dict, key: str, count_key: str, seed: in
             "high": float(res.confidence_interval.high)}
 
 
-METRICS = (("pck_4", "pck_4_hits", "pck_count"), ("pck_8", "pck_8_hits", "pck_count"),
-           ("pck_16", "pck_16_hits", "pck_count"),
-           ("keypoint_identity", "identity_hits", "identity_count"))
+# (report key, per-image hits, per-image counts, column label)
+METRICS = (("pck_4", "pck_4_hits", "pck_count", "PCK@4"),
+           ("pck_8", "pck_8_hits", "pck_count", "PCK@8"),
+           ("pck_16", "pck_16_hits", "pck_count", "PCK@16"),
+           ("keypoint_identity", "identity_hits", "identity_count", "keypoint identity"),
+           ("keypoint_identity_nearest_view", "identity_nearest_hits", "identity_nearest_count",
+            "identity, nearest view"),
+           ("part_identity", "part_hits", "identity_count", "part identity"))
+
+
+def _present(results: dict[str, dict]) -> list[tuple[str, str, str, str]]:
+    """The metrics every variant's report has (reports of older versions lack the last two)."""
+    return [m for m in METRICS if all(m[0] in r for r in results.values())]
 
 
 def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], title: str
@@ -45,31 +54,33 @@ def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], 
     """Write table.md, results.json and compare.png; returns the markdown table."""
     names = list(results)
     ref = names[0]
+    metrics = _present(results)
+    labels = [label for *_, label in metrics]
     lines = [f"# {title}", "",
-             "| variant | PCK@4 | PCK@8 | PCK@16 | keypoint identity | view distinctness (JS bits) |",
-             "|---|---|---|---|---|---:|"]
+             "| variant | " + " | ".join(labels) + " | view distinctness (JS bits) |",
+             "|---" * (len(labels) + 1) + "|---:|"]
     for n in names:
         r = results[n]
         cells = [f"{r[k]['value']:.3f} [{r[k]['low']:.3f}, {r[k]['high']:.3f}]"
-                 for k, _, _ in METRICS]
+                 for k, *_ in metrics]
         lines.append(f"| {n} | " + " | ".join(cells)
                      + f" | {r['view_distinctness_js_bits']:.3f} |")
     differences = {}
     if len(names) > 1:
         lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over the same "
                        f"{results[ref]['num_images']} test images):"), "",
-                  "| variant minus " + ref + " | PCK@4 | PCK@8 | PCK@16 | keypoint identity |",
-                  "|---|---|---|---|---|"]
+                  "| variant minus " + ref + " | " + " | ".join(labels) + " |",
+                  "|---" * (len(labels) + 1) + "|"]
         for n in names[1:]:
             differences[n] = {k: paired_ratio_difference(per_image[n], per_image[ref], hk, ck)
-                              for k, hk, ck in METRICS}
+                              for k, hk, ck, _ in metrics}
             cells = [f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
                      for d in differences[n].values()]
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
     table = "\n".join(lines) + "\n"
-    (root / "table.md").write_text(table)
-    (root / "results.json").write_text(json.dumps(
-        {"metrics": results, f"minus {ref}": differences}, indent=2, sort_keys=True))
+    atomic.write_text(root / "table.md", table)
+    atomic.write_json(root / "results.json", {"metrics": results, f"minus {ref}": differences},
+                      indent=2, sort_keys=True)
     _plot(root / "compare.png", results, title)
     return table
 
@@ -82,7 +93,7 @@ def _plot(path: Path, results: dict[str, dict], title: str) -> None:
     import numpy as np
 
     names = list(results)
-    keys = [k for k, _, _ in METRICS]
+    keys = [k for k, *_ in _present(results)]
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(keys) * max(1, len(names)) / 3, 3.6))
     width = 0.8 / len(names)
     for i, n in enumerate(names):

@@ -13,6 +13,17 @@ Three measurements, each on the test split (instances never seen in training):
   of one keypoint computed from different template views, over keypoints, view pairs and
   test images. Near 0, extra views add nothing.
 
+And what limits them:
+
+- **Part identity**: the fraction of those peaks that land nearest *some* keypoint of the
+  right part kind (any leg for a leg, ``KeypointSchema.part_groups``), and the confusion
+  matrix (template keypoint -> nearest query keypoint). High part identity with low keypoint
+  identity means the descriptors know the part but not which of its symmetric copies.
+- **By azimuth gap**: keypoint identity binned by the azimuth between the query and the
+  template view, and PCK binned by the azimuth between the query and its partner render;
+  ``keypoint_identity_nearest_view`` counts only each query's nearest template view (within
+  180 / m degrees of it), the map stage 2 can trust most.
+
 ``evaluate_descriptors`` computes them from an encode function; ``write_descriptor_report``
 writes ``report.json``, ``report.md``, ``per_image.npz`` (for paired comparisons) and
 ``maps.png`` (maps over test images with the true keypoint marked, one colour scale).
@@ -29,13 +40,14 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from mvkp_jax import atomic, correspondence
+from mvkp_jax import atomic, correspondence, geometry
 from mvkp_jax import workdir as wd
 from mvkp_jax.batching import map_batches
 from mvkp_jax.keypoints import get_schema
 
 REPORT_DIR = wd.DESCRIPTOR_REPORT_DIR  # experiments/compare_losses reads it
 PCK_THRESHOLDS = (4.0, 8.0, 16.0)
+AZIMUTH_GAP_EDGES = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0)  # degrees; last bin closed
 EncodeFn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -114,6 +126,38 @@ def identity_hits(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray
     return (own < nearest_other) & counted, counted
 
 
+def nearest_keypoints(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray
+                      ) -> np.ndarray:
+    """(B, m, N) index of the visible query keypoint nearest each peak (peaks (B, m, N, 2),
+    query_kp (B, N, 2), query_vis (B, N)); an image with none visible gets 0."""
+    dist = np.linalg.norm(peaks[:, :, :, None, :] - query_kp[:, None, None, :, :], axis=-1)
+    return np.where(query_vis[:, None, None, :], dist, np.inf).argmin(-1)
+
+
+def part_of(groups: Sequence[Sequence[int]], n: int) -> np.ndarray:
+    """(n,) the part group of each sparse keypoint (a keypoint in no group is its own)."""
+    part = np.arange(n) + len(groups)
+    for g, members in enumerate(groups):
+        part[list(members)] = g
+    return part
+
+
+def gap_bins(gap: np.ndarray, edges: Sequence[float] = AZIMUTH_GAP_EDGES) -> np.ndarray:
+    """Bin index of each azimuth gap (degrees in [0, 180]); the last bin includes 180."""
+    return np.clip(np.searchsorted(np.asarray(edges), gap, side="right") - 1, 0, len(edges) - 2)
+
+
+def _binned_ratio(hits: np.ndarray, counted: np.ndarray, bins: np.ndarray, num_bins: int
+                  ) -> list[dict[str, float]]:
+    """hits / counted within each bin (all three arrays of one shape): value and count."""
+    out = []
+    for b in range(num_bins):
+        sel = counted & (bins == b)
+        n = int(sel.sum())
+        out.append({"value": float(hits[sel].sum() / n) if n else None, "count": n})
+    return out
+
+
 def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping[str, np.ndarray],
                          pool: Mapping[str, np.ndarray], views: Mapping[str, np.ndarray], *,
                          category: str, stride: int, temperature: float, seed: int = 0,
@@ -148,13 +192,21 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
                              for i in range(0, n_img, 64)])
     counts = valid.sum(-1)
     per_image: dict[str, np.ndarray] = {"pck_count": counts}
-    metrics: dict[str, Any] = {"num_images": int(n_img), "num_points": int(counts.sum())}
+    metrics: dict[str, Any] = {"num_images": int(n_img), "num_points": int(counts.sum()),
+                               "azimuth_gap_edges": list(AZIMUTH_GAP_EDGES)}
+    query_azimuth = np.asarray(test["angles"][:n_img, 0], np.float64)
+    pair_bins = np.broadcast_to(gap_bins(geometry.azimuth_gap(
+        query_azimuth, np.asarray(pool["angles"][t_idx, 0])))[:, None], valid.shape)
+    num_bins = len(AZIMUTH_GAP_EDGES) - 1
+    metrics["pck_by_pair_gap"] = {}
     for t in thresholds:
         hits = ((errors < t) & valid).sum(-1)
         per_image[f"pck_{t:g}_hits"] = hits
         lo, hi = _ratio_interval(hits, counts, seed)
         metrics[f"pck_{t:g}"] = {"value": float(hits.sum() / max(counts.sum(), 1)),
                                  "low": lo, "high": hi}
+        metrics["pck_by_pair_gap"][f"{t:g}"] = _binned_ratio(errors < t, valid, pair_bins,
+                                                              num_bins)
 
     # Correspondence maps of the m fixed views' sparse keypoints over every test image.
     view_desc = encode_batched(encode, np.asarray(views["image"], np.float32))
@@ -180,8 +232,9 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
                 js = _js_bits(maps[:, a], maps[:, b])
                 js_sum += float(js.sum())
                 js_count += js.size
-    hit, counted = identity_hits(peaks, np.asarray(test["keypoints"][:n_img], np.float32),
-                                 np.asarray(test["keypoint_visible"][:n_img], bool),
+    query_kp = np.asarray(test["keypoints"][:n_img], np.float32)
+    query_vis = np.asarray(test["keypoint_visible"][:n_img], bool)
+    hit, counted = identity_hits(peaks, query_kp, query_vis,
                                  np.asarray(views["keypoint_visible"], bool))
     id_hits, id_counts = hit.sum((1, 2)), counted.sum((1, 2))
     per_image.update(identity_hits=id_hits, identity_count=id_counts)
@@ -190,6 +243,31 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     metrics["keypoint_identity"] = {
         "value": float(id_hits.sum() / max(id_counts.sum(), 1)), "low": lo, "high": hi,
         "per_keypoint": {schema.names[k]: float(per_keypoint[k]) for k in range(n)}}
+
+    view_gap = geometry.azimuth_gap(query_azimuth[:, None],
+                                    np.asarray(views["angles"][:, 0])[None])      # (B, m)
+    nearest_view = (np.arange(m)[None] == view_gap.argmin(1)[:, None])[:, :, None]
+    near_hits = (hit & nearest_view).sum((1, 2))
+    near_counts = (counted & nearest_view).sum((1, 2))
+    per_image.update(identity_nearest_hits=near_hits, identity_nearest_count=near_counts)
+    lo, hi = _ratio_interval(near_hits, near_counts, seed)
+    metrics["keypoint_identity_nearest_view"] = {
+        "value": float(near_hits.sum() / max(near_counts.sum(), 1)), "low": lo, "high": hi}
+    view_bins = np.broadcast_to(gap_bins(view_gap)[:, :, None], hit.shape)
+    metrics["identity_by_view_gap"] = _binned_ratio(hit, counted, view_bins, num_bins)
+
+    nearest = nearest_keypoints(peaks, query_kp, query_vis)                       # (B, m, N)
+    part = part_of(schema.part_groups, n)
+    part_hit = (part[nearest] == part[None, None, :]) & counted
+    part_hits = part_hit.sum((1, 2))
+    per_image["part_hits"] = part_hits
+    lo, hi = _ratio_interval(part_hits, id_counts, seed)
+    metrics["part_identity"] = {"value": float(part_hits.sum() / max(id_counts.sum(), 1)),
+                                "low": lo, "high": hi}
+    confusion = np.zeros((n, n), np.int64)
+    rows = np.broadcast_to(np.arange(n), counted.shape)[counted]
+    np.add.at(confusion, (rows, nearest[counted]), 1)
+    metrics["confusion"] = confusion.tolist()  # [template keypoint][nearest query keypoint]
     metrics["view_distinctness_js_bits"] = (float(js_sum / js_count) if js_count else None)
     metrics["num_views"] = int(m)
     per_image["sample_maps"] = sample_maps.astype(np.float32)
@@ -212,7 +290,58 @@ def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report"
     lines += ["", "Keypoint identity per keypoint:", "",
               "| keypoint | identity |", "|---|---:|"]
     lines += [f"| {name} | {v:.3f} |" for name, v in per_kp.items()]
+    by_view = metrics.get("identity_by_view_gap")
+    if by_view:
+        edges = metrics["azimuth_gap_edges"]
+        pck = metrics["pck_by_pair_gap"].get("8", [{"value": None, "count": 0}] * len(by_view))
+
+        def cell(entry):
+            return "" if entry["value"] is None else f"{entry['value']:.3f} ({entry['count']})"
+
+        lines += ["", "By azimuth gap (degrees): keypoint identity between the query and a "
+                  "template view; PCK@8 between the query and its partner render (counts in "
+                  "brackets):", "", "| gap | keypoint identity | PCK@8 |", "|---|---:|---:|"]
+        lines += [f"| {edges[b]:g}-{edges[b + 1]:g} | {cell(by_view[b])} | {cell(pck[b])} |"
+                  for b in range(len(by_view))]
     return "\n".join(lines) + "\n"
+
+
+def plot_limits(metrics: Mapping[str, Any], names: Sequence[str], path: Path) -> Path:
+    """Left: keypoint identity against the query-to-view azimuth gap, and PCK@8 against the
+    query-to-partner gap. Right: the confusion matrix, each row normalised (template keypoint
+    -> the query keypoint nearest its map's peak)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    edges = np.asarray(metrics["azimuth_gap_edges"])
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
+    curves = [("keypoint identity (query vs template view)", metrics["identity_by_view_gap"])]
+    if "8" in metrics.get("pck_by_pair_gap", {}):
+        curves.append(("PCK@8px (query vs partner render)", metrics["pck_by_pair_gap"]["8"]))
+    for label, entries in curves:
+        left.plot(centres, [np.nan if e["value"] is None else e["value"] for e in entries],
+                  "o-", label=label)
+    left.set_xlabel("azimuth gap (degrees)")
+    left.set_ylabel("fraction")
+    left.set_ylim(0, 1)
+    left.set_xticks(edges)
+    left.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    confusion = np.asarray(metrics["confusion"], np.float64)
+    confusion = confusion / np.maximum(confusion.sum(1, keepdims=True), 1)
+    image = right.imshow(confusion, cmap="viridis", vmin=0, vmax=1)
+    right.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+    right.set_yticks(range(len(names)), names, fontsize=7)
+    right.set_xlabel("query keypoint nearest the peak")
+    right.set_ylabel("template keypoint")
+    fig.colorbar(image, ax=right, shrink=0.8, label="fraction of peaks")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90, format="png")
+    plt.close(fig)
+    return path
 
 
 def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
@@ -263,7 +392,8 @@ def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
 def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
                             per_image: Mapping[str, np.ndarray], *, test: Mapping[str, np.ndarray],
                             views: Mapping[str, np.ndarray], category: str) -> Path:
-    """Write report.json, report.md, per_image.npz and maps.png under ``out_dir``."""
+    """Write report.json, report.md, per_image.npz, maps.png and limits.png (identity by
+    azimuth gap and the confusion matrix) under ``out_dir``."""
     out = Path(out_dir)
     atomic.write_json(out / "report.json", metrics, indent=2, sort_keys=True)
     atomic.write_text(out / "report.md", format_markdown(metrics))
@@ -277,6 +407,8 @@ def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
         np.asarray(test["keypoints"][:maps.shape[0]]),
         np.asarray(test["keypoint_visible"][:maps.shape[0]], bool),
         np.asarray(views["image"]), shown, schema.names, p))
+    if "confusion" in metrics:
+        atomic.write_atomic(out / "limits.png", lambda p: plot_limits(metrics, schema.names, p))
     return out
 
 

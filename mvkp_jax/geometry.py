@@ -113,6 +113,11 @@ def wrap_degrees(angle: ArrayLike) -> np.ndarray:
     return np.where(a == -180.0, 180.0, a)
 
 
+def azimuth_gap(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """The unsigned angle between azimuths ``a`` and ``b`` (degrees, broadcast): in [0, 180]."""
+    return np.abs(wrap_degrees(np.asarray(a, np.float64) - np.asarray(b, np.float64)))
+
+
 def camera_position(azimuth: ArrayLike, elevation: ArrayLike, distance: ArrayLike) -> np.ndarray:
     """Camera centre in the ShapeNet object frame: (..., 3)."""
     a = np.deg2rad(_as_degrees("azimuth", azimuth))

@@ -43,6 +43,9 @@ class KeypointSchema:
       back_quad: the backrest / headboard face (bottom-left, top-left, top-right,
         bottom-right seen from the front), or None.
       behind_back_edges: edges in front of the backrest: hidden by it seen from behind.
+      part_groups: the sparse keypoints grouped by part kind (the four legs, the seat
+        corners, ...): the points that look alike locally and differ only by where they sit
+        on the object (the descriptor report's part identity).
     """
 
     category: str
@@ -53,6 +56,7 @@ class KeypointSchema:
     floor_edges: tuple[Pair, ...] = ()
     back_quad: tuple[int, int, int, int] | None = None
     behind_back_edges: tuple[Pair, ...] = ()
+    part_groups: tuple[tuple[int, ...], ...] = ()
 
     @property
     def num_keypoints(self) -> int:
@@ -91,6 +95,7 @@ _SCHEMAS = {
         floor_edges=_edges("4-0 5-1 6-2 7-3"),
         back_quad=(7, 8, 9, 6),
         behind_back_edges=_edges("4-5 5-6 7-4 10-12 11-13 4-0 5-1"),
+        part_groups=((0, 1, 2, 3), (4, 5, 6, 7), (8, 9)),
     ),
     "sofa": KeypointSchema(
         "sofa",
@@ -105,6 +110,7 @@ _SCHEMAS = {
         floor_edges=_edges("3-1 10-8 11-7 4-0 0-1 1-8 8-7 7-0 15-14"),
         back_quad=(2, 6, 13, 9),
         behind_back_edges=_edges("3-10 10-9 2-3 15-16 5-3 12-10 3-1 10-8 1-8 15-14"),
+        part_groups=((0, 1, 7, 8), (2, 3, 9, 10), (4, 5, 11, 12), (6, 13)),
     ),
     "bed": KeypointSchema(
         "bed",
@@ -118,6 +124,7 @@ _SCHEMAS = {
         back_quad=(2, 4, 9, 7),
         behind_back_edges=_edges("3-8 8-7 2-3 10-12 11-13 3-1 8-6 1-6 0-1 6-5 13-14 10-15 "
                                  "11-16"),
+        part_groups=((0, 1, 5, 6), (2, 3, 7, 8), (4, 9)),
     ),
     "table": KeypointSchema(
         "table",
@@ -127,6 +134,7 @@ _SCHEMAS = {
         _edges("0-4 3-7 2-6 1-5 0-3 3-2 2-1 1-0 8-10 9-11"),
         (0, 3, 2, 1),
         floor_edges=_edges("0-4 3-7 2-6 1-5"),
+        part_groups=((0, 1, 2, 3), (4, 5, 6, 7)),
     ),
 }
 

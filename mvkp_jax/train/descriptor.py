@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from mvkp_jax import geometry
 from mvkp_jax.losses import CorrespondenceLossFn
 from mvkp_jax.train.augment import augment_images
 
@@ -38,8 +39,8 @@ def pick_templates(image_azimuth: np.ndarray, pool_azimuth: np.ndarray, max_gap:
     n = len(pool_azimuth)
     if max_gap >= 180.0:
         return rng.integers(0, n, len(image_azimuth))
-    diff = np.abs((np.asarray(image_azimuth)[:, None] - np.asarray(pool_azimuth)[None, :]
-                   + 180.0) % 360.0 - 180.0)                                   # (B, T)
+    diff = geometry.azimuth_gap(np.asarray(image_azimuth)[:, None],
+                                np.asarray(pool_azimuth)[None, :])             # (B, T)
     allowed = diff <= max_gap
     none = np.flatnonzero(~allowed.any(1))
     allowed[none, np.argmin(diff[none], axis=1)] = True

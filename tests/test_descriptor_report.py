@@ -1,0 +1,117 @@
+"""The descriptor report's measurements against hand-built cases with known answers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mvkp_jax import correspondence, descriptor_report, geometry
+from mvkp_jax.keypoints import CATEGORIES, get_schema
+
+STRIDE = 4
+SIZE = 32  # 8 x 8 cells
+CELLS = SIZE // STRIDE
+LEVELS = 32.0  # a cell's label is stored in the image as label / LEVELS
+
+
+def test_azimuth_gap_wraps():
+    np.testing.assert_allclose(geometry.azimuth_gap([350.0, 0.0, 90.0, 10.0],
+                                                    [10.0, 180.0, 270.0, 10.0]),
+                               [20.0, 180.0, 180.0, 0.0])
+
+
+def test_gap_bins_edges():
+    np.testing.assert_array_equal(descriptor_report.gap_bins(
+        np.array([0.0, 29.9, 30.0, 95.0, 179.0, 180.0])), [0, 0, 1, 3, 5, 5])
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_part_groups_partition_the_sparse_keypoints(category):
+    schema = get_schema(category)
+    members = sorted(k for g in schema.part_groups for k in g)
+    assert members == list(range(schema.num_keypoints))
+
+
+def test_part_of_keeps_ungrouped_points_apart():
+    np.testing.assert_array_equal(descriptor_report.part_of(((0, 2),), 4), [0, 2, 0, 4])
+
+
+def test_identity_and_nearest_keypoints_hand_built():
+    # One image, one view, three keypoints on a line at x = 0, 10, 20.
+    query = np.array([[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]])
+    visible = np.array([[True, True, True]])
+    # Peaks: k0 at its own point, k1 nearer k2 (x = 16), k2 at x = 4 (nearest k0).
+    peaks = np.array([[[[0.0, 0.0], [16.0, 0.0], [4.0, 0.0]]]])
+    hit, counted = descriptor_report.identity_hits(peaks, query, visible,
+                                                   np.array([[True, True, False]]))
+    np.testing.assert_array_equal(hit, [[[True, False, False]]])
+    np.testing.assert_array_equal(counted, [[[True, True, False]]])  # k2 hidden in the view
+    np.testing.assert_array_equal(
+        descriptor_report.nearest_keypoints(peaks, query, visible), [[[0, 2, 0]]])
+    # A hidden query keypoint is never the nearest one.
+    np.testing.assert_array_equal(
+        descriptor_report.nearest_keypoints(peaks, query, np.array([[True, True, False]])),
+        [[[0, 1, 0]]])
+
+
+def _label_encoder(num_labels: int):
+    """An 'encoder' that reads each cell's label from the image: one-hot descriptors."""
+    def encode(images):
+        labels = jnp.round(images[:, STRIDE // 2::STRIDE, STRIDE // 2::STRIDE, 0] * LEVELS)
+        return jax.nn.one_hot(labels.astype(jnp.int32), num_labels + 1)
+    return encode
+
+
+def _scene(rng, n_images, labels_of_keypoint, azimuths):
+    """Images whose keypoint k sits at a distinct random cell labelled labels_of_keypoint[k]
+    (background label 0); the other fields are what the report reads."""
+    n = len(labels_of_keypoint)
+    images = np.zeros((n_images, SIZE, SIZE, 3), np.float32)
+    keypoints = np.zeros((n_images, n, 2), np.float32)
+    for i in range(n_images):
+        cells = rng.choice(CELLS * CELLS, n, replace=False)
+        uv = np.stack([cells % CELLS, cells // CELLS], -1)
+        keypoints[i] = np.asarray(correspondence.grid_to_keypoints(uv, STRIDE))
+        for k, (u, v) in enumerate(uv):
+            images[i, v * STRIDE:(v + 1) * STRIDE, u * STRIDE:(u + 1) * STRIDE, 0] = (
+                labels_of_keypoint[k] / LEVELS)
+    angles = np.zeros((n_images, 3), np.float32)
+    angles[:, 0] = azimuths
+    num_dense = get_schema("chair").num_dense
+    return {"image": images, "keypoints": keypoints,
+            "keypoint_visible": np.ones((n_images, n), bool), "angles": angles,
+            "dense_keypoints": np.zeros((n_images, num_dense, 2), np.float32),
+            "dense_visible": np.zeros((n_images, num_dense), bool)}
+
+
+@pytest.mark.parametrize("labelling", ["keypoint", "part"])
+def test_evaluate_descriptors_on_label_encoders(labelling):
+    schema = get_schema("chair")
+    n = schema.num_keypoints
+    part = descriptor_report.part_of(schema.part_groups, n)
+    # "keypoint": every keypoint its own descriptor (a perfect encoder); "part": one
+    # descriptor per part kind (it knows the part but not which leg).
+    labels = np.arange(n) + 1 if labelling == "keypoint" else part + 1
+    rng = np.random.default_rng(0)
+    test = _scene(rng, 12, labels, rng.uniform(0, 360, 12))
+    views = _scene(rng, 3, labels, [0.0, 120.0, 240.0])
+    pool = _scene(rng, 4, labels, [0.0, 90.0, 180.0, 270.0])
+    metrics, per_image = descriptor_report.evaluate_descriptors(
+        jax.jit(_label_encoder(int(labels.max()))), test, pool, views, category="chair",
+        stride=STRIDE, temperature=0.05)
+    assert metrics["part_identity"]["value"] == 1.0
+    confusion = np.asarray(metrics["confusion"])
+    assert confusion.sum() == per_image["identity_count"].sum() == 12 * 3 * n
+    off_part = part[:, None] != part[None, :]
+    assert confusion[off_part].sum() == 0  # never a peak on another part kind
+    if labelling == "keypoint":
+        assert metrics["keypoint_identity"]["value"] == 1.0
+        assert metrics["keypoint_identity_nearest_view"]["value"] == 1.0
+        np.testing.assert_array_equal(confusion, np.diag(np.diag(confusion)))
+        assert all(e["value"] == 1.0 for e in metrics["identity_by_view_gap"] if e["count"])
+    else:
+        # Ties within a part go to one cell: per part, one keypoint is found in each image.
+        assert metrics["keypoint_identity"]["value"] < 0.5
+    # One nearest view per image: its count is a third of all.
+    assert per_image["identity_nearest_count"].sum() * 3 == per_image["identity_count"].sum()
+    assert sum(e["count"] for e in metrics["identity_by_view_gap"]) == confusion.sum()
