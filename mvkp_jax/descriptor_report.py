@@ -339,7 +339,7 @@ def plot_limits(metrics: Mapping[str, Any], names: Sequence[str], path: Path) ->
     right.set_ylabel("template keypoint")
     fig.colorbar(image, ax=right, shrink=0.8, label="fraction of peaks")
     fig.tight_layout()
-    fig.savefig(path, dpi=90, format="png")
+    fig.savefig(path, dpi=90, format="png", bbox_inches="tight")
     plt.close(fig)
     return path
 
