@@ -414,23 +414,27 @@ def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
 
 def evaluate_descriptor_workdir(config, workdir: str | Path, data, graphdef, state
                                 ) -> dict[str, Any]:
-    """Score a trained stage-1 encoder on the test split and write ``<workdir>/descriptor_report``.
-
-    Returns the metrics (as written to report.json).
-    """
+    """Score a trained stage-1 encoder (its graphdef and train state) on the test split and
+    write ``<workdir>/descriptor_report``; returns the metrics (as written to report.json)."""
     from flax import nnx
 
     @jax.jit
     def encode(images):
         return nnx.merge(graphdef, state.params, state.rest)(images)
 
+    return score_encoder(config, workdir, data, encode)
+
+
+def score_encoder(config, workdir: str | Path, data, encode: Callable[[jax.Array], jax.Array]
+                  ) -> dict[str, Any]:
+    """``evaluate_descriptor_workdir`` for any encode function: images (B, H, W, 3) ->
+    unit-norm descriptor maps (B, h, w, d)."""
     from mvkp_jax.models.encoder import DescriptorEncoder
 
     test = data.split_arrays("test")
-    stride = DescriptorEncoder.stride
     metrics, per_image = evaluate_descriptors(
         encode, test, data.template_pool, data.template_views, category=str(config.category),
-        stride=stride, temperature=float(config.model.correspondence.temperature),
+        stride=DescriptorEncoder.stride, temperature=float(config.model.correspondence.temperature),
         seed=int(config.seed))
     write_descriptor_report(wd.descriptor_report_dir(workdir), metrics, per_image, test=test,
                             views=data.template_views, category=str(config.category))

@@ -51,6 +51,20 @@ def test_compare_writes_its_table_with_an_import_path_loss(tmp_path):
     rows = [json.loads(line) for line in
             (tmp_path / "nearest_far_hinge-skeleton" / "metrics.jsonl").read_text().splitlines()]
     assert any("hardest" in r for r in rows)
+    assert "identity, nearest view" in table and "part identity" in table
+
+    # Scoring the stage-1 workdir again from its checkpoint reproduces its report.
+    report = tmp_path / "infonce-skeleton" / "descriptor_report" / "report.json"
+    before = json.loads(report.read_text())
+    report.unlink()
+    run = subprocess.run([sys.executable, "-m", "experiments.evaluate", "--stage=descriptor",
+                          f"--workdir={tmp_path / 'infonce-skeleton'}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600, check=False)
+    assert run.returncode == 0, run.stderr[-3000:]
+    after = json.loads(report.read_text())
+    assert after["pck_8"] == pytest.approx(before["pck_8"])
+    assert after["confusion"] == before["confusion"]
+    assert after["part_identity"] == pytest.approx(before["part_identity"])
 
 
 def test_bad_import_path_fails_before_training(tmp_path):
