@@ -1,12 +1,11 @@
 """What each ablation runs (variants as config overrides) and how its results are tabulated;
 no flags, so importable anywhere."""
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from mvkp_jax import evaluation, plots
+from mvkp_jax import atomic, evaluation, plots
 from mvkp_jax.bootstrap import (format_differences_table, paired_difference, seeded_difference,
                                 seeded_interval)
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
@@ -80,10 +79,10 @@ def write_summary(root: Path, ablation: str, config, results: dict, workdirs: di
     table = format_metrics_table(results)
     if differences:
         table += "\n\n" + format_differences_table(names[0], differences)
-    (root / "table.md").write_text(f"# Ablation: {ablation} ({config.category}, "
-                                   f"config {config.name})\n\n{table}\n")
-    (root / "results.json").write_text(json.dumps(
-        {"metrics": results, f"minus {names[0]}": differences}, indent=2))
+    atomic.write_text(root / "table.md", f"# Ablation: {ablation} ({config.category}, "
+                                         f"config {config.name})\n\n{table}\n")
+    atomic.write_json(root / "results.json",
+                      {"metrics": results, f"minus {names[0]}": differences}, indent=2)
     if ablation == "views":
         xs = [int(n.split("=")[1]) for n in names]
         ci = [results[n].get("ci95", {}) for n in names]  # 95% bootstrap intervals
@@ -119,8 +118,9 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     errors = {n: np.stack([evaluation.load_predictions(w)["error_deg"] for w in workdirs[n]])
               for n in names}
     per_variant = {n: seeded_interval(errors[n]) for n in names}
-    accs = {n: {k: [float(np.mean(e < t)) for e in errors[n]]
-                for k, t in ACC_THRESHOLDS_DEG.items()} for n in names}
+    per_run = {n: [viewpoint_metrics(e) for e in errors[n]] for n in names}
+    accs = {n: {k: [float(m[k]) for m in per_run[n]] for k in ACC_THRESHOLDS_DEG}
+            for n in names}
     differences = {f"{a} minus {b}": seeded_difference(errors[a], errors[b])
                    for a, b in comparisons(ablation, names)}
     lines = [f"# Ablation: {ablation} ({config.category}, config {config.name}, "
@@ -141,11 +141,12 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
         lines += [f"| {k} | {_fmt(d['med_err'], 2)} | {_fmt(d['acc_pi_6'], 3)} |"
                   for k, d in differences.items()]
     table = "\n".join(lines)
-    (root / "table.md").write_text(table + "\n")
-    (root / "results.json").write_text(json.dumps(
-        {"seeds": seeds, "variants": per_variant, "accuracies_per_seed": accs,
-         "differences": differences,
-         "workdirs": {n: [str(w) for w in ws] for n, ws in workdirs.items()}}, indent=2))
+    atomic.write_text(root / "table.md", table + "\n")
+    atomic.write_json(root / "results.json",
+                      {"seeds": seeds, "variants": per_variant, "accuracies_per_seed": accs,
+                       "differences": differences,
+                       "workdirs": {n: [str(w) for w in ws] for n, ws in workdirs.items()}},
+                      indent=2)
     curves = {n: viewpoint_metrics(errors[n].ravel())["acc_curve"] for n in names}
     plots.plot_acc_curves(curves, root / "acc_theta.png",
                           title=f"{ablation} ablation (all seeds pooled)")

@@ -13,6 +13,8 @@ Example:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
@@ -122,9 +124,7 @@ def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: in
         per_seed = statistic(e, axis=-1)
         low, high = _two_level(lambda r, c, f=statistic: np.mean(f(e[r, c], axis=-1)),
                                e.shape, level=level, num_resamples=num_resamples, seed=seed)
-        out[key] = {"value": float(per_seed.mean()), "low": low, "high": high,
-                    "per_seed": [float(v) for v in per_seed],
-                    "seed_sd": float(per_seed.std(ddof=1)) if len(e) > 1 else 0.0}
+        out[key] = _over_seeds("value", per_seed, low, high)
     return out
 
 
@@ -153,10 +153,15 @@ def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
         per_seed = statistic(a, axis=-1) - statistic(b, axis=-1)
         low, high = _two_level(diff, a.shape, level=level, num_resamples=num_resamples,
                                seed=seed)
-        out[key] = {"difference": float(per_seed.mean()), "low": low, "high": high,
-                    "per_seed": [float(v) for v in per_seed],
-                    "seed_sd": float(per_seed.std(ddof=1)) if len(a) > 1 else 0.0}
+        out[key] = _over_seeds("difference", per_seed, low, high)
     return out
+
+
+def _over_seeds(name: str, per_seed: np.ndarray, low: float, high: float) -> dict[str, Any]:
+    """{name: mean over seeds, "low", "high", "per_seed", "seed_sd" (ddof 1; 0 for one)}."""
+    return {name: float(per_seed.mean()), "low": low, "high": high,
+            "per_seed": [float(v) for v in per_seed],
+            "seed_sd": float(per_seed.std(ddof=1)) if len(per_seed) > 1 else 0.0}
 
 
 def format_differences_table(reference: str,
