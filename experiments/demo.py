@@ -15,7 +15,7 @@ from absl import app, flags
 from experiments.configs import quick
 from experiments.demo_headline import headline
 from mvkp_jax import descriptor_report, pipeline, plots, runtime
-from mvkp_jax.data.sources import prepare_data
+from mvkp_jax.data.sources import load_split, prepare_data
 
 _WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Where the demo writes everything.")
 
@@ -57,7 +57,7 @@ def main(argv):
     report = pipeline.train_and_evaluate(config, workdir)
     print("\n" + report["markdown"])
     print(headline(config.category, report, descriptors,
-                   prepare_data(config, workdir).split_arrays("test")["angles"]))
+                   load_split(config, workdir, "test")["angles"]))
     print(f"report: {workdir / 'report' / 'report.md'}; stage 1: "
           f"{workdir / descriptor_report.REPORT_DIR / 'report.md'}")
     print("pictures: " + ", ".join(str(p) for p in sheets + [workdir / p for p in
