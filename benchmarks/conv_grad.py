@@ -10,6 +10,11 @@ of ``layers.conv2d`` (k*k GEMMs on strided slices) and of one im2col GEMM
 XLA's kernel gradient; timed interleaved over ``--rounds``, wall and process-CPU medians.
 Writes ``--output`` (default ``runs/benchmarks/conv_grad.json``; ``--record``: also
 ``benchmarks/results/conv_grad.json``).
+
+``STN_CASES`` time the conv spatial transformer's block (``ConvSTNBN``: forward and the
+gradient of every parameter and the input) on its fast path (one GEMM on the untiled patches)
+against the reference stride-k convolution over the tiled patch grid: inception_4a's 3x3
+branch at the paper config (56x56, 96 -> 208) and at ``cpu_full`` (width 0.25, 24x24).
 """
 
 from __future__ import annotations
@@ -34,6 +39,44 @@ from mvkp_jax.models import layers
 # (name, batch, size, in, out, kernel, stride, padding)
 CASES = (("conv3 3x3 64->192 56px B=11", 11, 56, 64, 192, 3, 1, 1),
          ("conv1 7x7/2 3->64 224px B=11", 11, 224, 3, 64, 7, 2, 3))
+
+
+# (name, batch, size, in, out, kernel)
+STN_CASES = (("conv STN 3x3 96->208 56px B=11", 11, 56, 96, 208, 3),
+             ("conv STN 3x3 24->52 24px B=16", 16, 24, 24, 52, 3))
+
+
+def stn_variants(b, size, ci, co, k):
+    """{"fast", "reference"} -> jitted (params, x) -> gradients, and the inputs."""
+    from flax import nnx
+
+    from mvkp_jax.models.conv_stn import ConvSTNBN
+
+    block = ConvSTNBN(ci, co, k, rngs=nnx.Rngs(0))
+    rng = np.random.default_rng(0)
+    block.loc.out.kernel[...] = jnp.asarray(rng.normal(0, 0.1, block.loc.out.kernel.shape),
+                                            jnp.float32)
+    graphdef, params, rest = nnx.split(block, nnx.Param, ...)
+    x = jnp.asarray(rng.standard_normal((b, size, size, ci)), jnp.float32)
+    g = jnp.asarray(rng.standard_normal((b, size, size, co)), jnp.float32)
+
+    def grads(fast):
+        return jax.jit(jax.grad(lambda p, x: jnp.sum(
+            nnx.merge(graphdef, p, rest)(x, fast=fast) * g), argnums=(0, 1)))
+
+    return {"fast": grads(True), "reference": grads(False)}, (params, x)
+
+
+def _time_interleaved(fns, args, rounds):
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for key, fn in fns.items():
+            w_us, c_us = median_wall_cpu_us(lambda: jax.block_until_ready(fn(*args)),
+                                            warmup=1, repeat=5)
+            wall[key].append(w_us)
+            cpu[key].append(c_us)
+    return wall, cpu
 
 
 def variants(x, w, g, stride, pad):
@@ -91,14 +134,7 @@ def main() -> None:
         for key in ("kernel_grad_gemms", "kernel_grad_im2col"):
             np.testing.assert_allclose(np.asarray(fns[key](x, w)), ref, rtol=1e-3,
                                        atol=1e-3 * np.abs(ref).max(), err_msg=key)
-        wall: dict[str, list[float]] = {k: [] for k in fns}
-        cpu: dict[str, list[float]] = {k: [] for k in fns}
-        for _ in range(rounds):
-            for key, fn in fns.items():
-                w_us, c_us = median_wall_cpu_us(lambda: jax.block_until_ready(fn(x, w)),
-                                                warmup=1, repeat=5)
-                wall[key].append(w_us)
-                cpu[key].append(c_us)
+        wall, cpu = _time_interleaved(fns, (x, w), rounds)
         row = {"case": name}
         row.update({f"{k}_ms": statistics.median(v) / 1e3 for k, v in wall.items()})
         row.update({f"{k}_cpu_ms": statistics.median(v) / 1e3 for k, v in cpu.items()})
@@ -106,6 +142,19 @@ def main() -> None:
         rows.append(row)
         print(format_table([{k: v for k, v in row.items() if k.endswith("cpu_ms") or k in (
             "case", "xla_over_gemms_cpu")}]), flush=True)
+    for name, b, size, ci, co, k in STN_CASES[:1] if args.quick else STN_CASES:
+        fns, inputs = stn_variants(b, size, ci, co, k)
+        for a, r in zip(jax.tree.leaves(fns["fast"](*inputs)),
+                        jax.tree.leaves(fns["reference"](*inputs))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(r), rtol=1e-3,
+                                       atol=1e-3 * max(float(np.abs(r).max()), 1e-6))
+        wall, cpu = _time_interleaved(fns, inputs, rounds)
+        row = {"case": name}
+        row.update({f"{k}_ms": statistics.median(v) / 1e3 for k, v in wall.items()})
+        row.update({f"{k}_cpu_ms": statistics.median(v) / 1e3 for k, v in cpu.items()})
+        row["reference_over_fast"] = row["reference_ms"] / row["fast_ms"]
+        rows.append(row)
+        print(format_table([row]), flush=True)
     for path in write_results("conv_grad", rows, extra={
             "rounds": rounds, "load_average_start": load_start,
             "load_average": os.getloadavg()}, output=args.output, record=args.record):

@@ -118,3 +118,32 @@ def test_conv2d_vmap_and_second_use():
     for a, b in zip(jax.grad(loss(conv2d), argnums=(0, 1))(k, x),
                     jax.grad(loss(_conv), argnums=(0, 1))(k, x)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("kernel", [3, 5])
+def test_conv_stn_patch_gemm_equals_the_strided_conv(kernel):
+    """ConvSTNBN's fast path (one GEMM on the untiled patches) against the reference stride-k
+    conv over the tiled grid, with a non-identity affine: values and every gradient."""
+    from mvkp_jax.models.conv_stn import ConvSTNBN
+
+    block = ConvSTNBN(6, 10, kernel, rngs=nnx.Rngs(0))
+    _randomise_bn(block, 5)
+    rng = np.random.default_rng(6)
+    last = block.loc.out
+    last.kernel[...] = jnp.asarray(rng.normal(0, 0.3, last.kernel.shape), jnp.float32)
+    x = jnp.asarray(rng.standard_normal((2, 7, 9, 6)), jnp.float32)
+    w = jnp.asarray(rng.standard_normal((2, 7, 9, 10)), jnp.float32)
+    graphdef, params, rest = nnx.split(block, nnx.Param, ...)
+
+    def loss(params, x, fast):
+        return jnp.sum(nnx.merge(graphdef, params, rest)(x, fast=fast) * w)
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)), static_argnums=2)
+    v_fast, g_fast = value_and_grad(params, x, True)
+    v_ref, g_ref = value_and_grad(params, x, False)
+    np.testing.assert_allclose(float(v_fast), float(v_ref), rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_ref)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-4)
+    y_fast = jax.jit(lambda m, x: m(x, fast=True))(block, x)
+    y_ref = jax.jit(lambda m, x: m(x, fast=False))(block, x)
+    np.testing.assert_allclose(np.asarray(y_fast), np.asarray(y_ref), rtol=1e-5, atol=1e-5)

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from mvkp_jax.models import layers
 from mvkp_jax.models.layers import BN_EPSILON, BN_MOMENTUM
 
 IDENTITY_THETA = (1.0, 0.0, 0.0, 1.0)  # (a11, a12, a21, a22)
@@ -72,6 +73,14 @@ def transformed_patch_grid(x: jax.Array, theta: jax.Array, kernel: int) -> jax.A
       at row i * k + u, column j * k + v.
     """
     b, h, w, c = x.shape
+    patches = transformed_patches(x, theta, kernel).transpose(0, 1, 3, 2, 4, 5)
+    return patches.reshape(b, h * kernel, w * kernel, c)
+
+
+def transformed_patches(x: jax.Array, theta: jax.Array, kernel: int) -> jax.Array:
+    """``transformed_patch_grid`` before tiling: (B, H, W, k, k, C), tap (u, v) of pixel
+    (i, j) at [:, i, j, u, v]."""
+    b, h, w, c = x.shape
     if theta.shape != (b, h, w, 2, 2):
         raise ValueError(f"theta must have shape {(b, h, w, 2, 2)}, got {theta.shape}")
     offsets = jnp.einsum("bhwij,kj->bhwki", theta, patch_offsets(kernel))  # (B, H, W, k*k, 2)
@@ -80,8 +89,7 @@ def transformed_patch_grid(x: jax.Array, theta: jax.Array, kernel: int) -> jax.A
     cols = cols_j[None, :, :, None] + offsets[..., 0]
     rows = rows_i[None, :, :, None] + offsets[..., 1]
     samples = bilinear_sample(x, cols.reshape(b, -1), rows.reshape(b, -1))
-    samples = samples.reshape(b, h, w, kernel, kernel, c).transpose(0, 1, 3, 2, 4, 5)
-    return samples.reshape(b, h * kernel, w * kernel, c)
+    return samples.reshape(b, h, w, kernel, kernel, c)
 
 
 class AffinePredictor(nnx.Module):
@@ -135,10 +143,23 @@ class ConvSTNBN(nnx.Module):
                              padding="VALID", use_bias=False, rngs=rngs)
         self.bn = nnx.BatchNorm(out_ch, momentum=BN_MOMENTUM, epsilon=BN_EPSILON, rngs=rngs)
 
-    def __call__(self, x: jax.Array, *, train: bool = False) -> jax.Array:
-        """x: (B, H, W, in_ch) -> (B, H, W, out_ch)."""
-        grid = transformed_patch_grid(x, self.loc(x), self.kernel)
-        return jax.nn.relu(self.bn(self.conv(grid), use_running_average=not train))
+    def __call__(self, x: jax.Array, *, train: bool = False,
+                 fast: bool | None = None) -> jax.Array:
+        """x: (B, H, W, in_ch) -> (B, H, W, out_ch).
+
+        ``fast`` (None: ``layers.FAST_CONV_GRAD``): the stride-k 'VALID' conv over the tiled
+        patches is one (B*H*W, k*k*C) x (k*k*C, out) GEMM on the untiled patches, so neither
+        the tiled grid nor XLA's convolution backward is built; False: the reference path
+        through ``nnx.Conv``. Same value and gradients (tests/test_fast_paths.py).
+        """
+        theta = self.loc(x)
+        fast = layers.FAST_CONV_GRAD if fast is None else fast
+        if fast and x.dtype == jnp.float32:
+            patches = transformed_patches(x, theta, self.kernel)            # (B, H, W, k, k, C)
+            y = jnp.einsum("bhwuvc,uvco->bhwo", patches, self.conv.kernel[...])
+        else:
+            y = self.conv(transformed_patch_grid(x, theta, self.kernel))
+        return jax.nn.relu(self.bn(y, use_running_average=not train))
 
 
 def conv_stn_block(in_ch: int, out_ch: int, kernel: int, rngs: nnx.Rngs, *,
