@@ -58,6 +58,8 @@ def main(argv):
     if not base.data.root and base.data.source == "synthetic":
         base.data.root = str(data_root)
     plan = variants(_ABLATION.value, _VIEWS.value, labels=_LABELS.value)
+    if _ABLATION.value == "labels":
+        _check_label_counts(base, root, plan, seeds, [int(n) for n in _LABELS.value])
     results, workdirs, first = {}, {}, None
     for seed in seeds:
         for name, overrides, shares_stage1 in plan:
@@ -77,6 +79,21 @@ def main(argv):
         table = write_seeded_summary(root, _ABLATION.value, base, workdirs, seeds)
     print(table)
     print(f"written: {root / 'table.md'}")
+
+
+def _check_label_counts(base, root: Path, plan, seeds: list[int], labels: list[int]) -> None:
+    """Fail before any training when an n of ``--labels`` exceeds the pose-labelled training
+    images (generation drops a few images, so the count can be below data.num_train)."""
+    from mvkp_jax.data.sources import prepare_data
+
+    name, overrides, _ = plan[0]
+    config = apply_overrides(base, {**overrides, "seed": seeds[0]})
+    workdir = root / run_directory(name, seeds[0] if len(seeds) > 1 else None)
+    available = len(prepare_data(config, workdir).pose_images(0))
+    too_many = sorted(n for n in labels if n > available)
+    if too_many:
+        raise app.UsageError(f"--labels={','.join(map(str, too_many))}: the data has only "
+                             f"{available} pose-labelled training images; use n <= {available}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """The ablation runner's variants and overrides (the runs themselves are experiments)."""
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,3 +142,16 @@ def test_multi_seed_runner_shares_stage_1_and_writes_the_seeded_table(tmp_path):
     assert len(per_seed) == 3 and len(set(per_seed)) == 3     # each seed its own run
     assert saved["differences"]["m=2 minus m=1"]["med_err"]["high"] < 0
     assert (out / "views.png").stat().st_size > 1000
+
+
+def test_labels_beyond_the_training_images_fail_before_training(tmp_path):
+    import subprocess
+
+    cmd = [sys.executable, "-m", "experiments.ablations", "--ablation=labels",
+           "--labels=4,100000", "--config=experiments/configs/smoke.py",
+           f"--workdir={tmp_path}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "--labels=100000" in proc.stderr and "pose-labelled training images" in proc.stderr
+    assert not list(tmp_path.rglob("checkpoints"))  # nothing trained
