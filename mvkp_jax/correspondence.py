@@ -65,7 +65,7 @@ CELL_CENTRE_OFFSET = 0.5
 # T = 0.05 over 1.5-9 cells with 97-100% there; T = 0.01 is one-hot. Trained descriptors have a
 # higher background similarity than this field, which flattens maps, hence the lower end.
 DEFAULT_TEMPERATURE = 0.05
-_NORM_EPS = 1e-12
+NORM_EPS = 1e-12  # lower bound of a norm in ``l2_normalize``
 _LANES = 16                  # float32 lanes of an AVX-512 vector
 _CONSTANT_SHIFT_MIN_T = 1.0 / 64
 
@@ -136,10 +136,16 @@ def grid_to_keypoints(grid_uv: ArrayLike, stride: int = DEFAULT_STRIDE) -> jax.A
     return jnp.asarray(grid_uv, jnp.float32) * stride + CELL_CENTRE_OFFSET
 
 
-def _normalise(x: jax.Array) -> jax.Array:
-    # rsqrt of a clamped squared norm: unit norm, and a finite gradient at x = 0.
-    return x * jax.lax.rsqrt(jnp.maximum(jnp.sum(x * x, axis=-1, keepdims=True),
-                                         _NORM_EPS ** 2))
+def l2_normalize(x: jax.Array, eps: float = NORM_EPS) -> jax.Array:
+    """(..., d) -> (..., d): x / max(||x||, eps) over the last axis.
+
+    The rsqrt of the squared norm clamped at eps**2: unit norm, zero at x = 0, and a finite
+    gradient there. The one L2 normaliser of the package (encoder head and sampling).
+    """
+    # jnp.square, not x * x: the encoder head's gradients stay bit-identical to its former
+    # normaliser (XLA contracts the backward of x * x differently).
+    return x * jax.lax.rsqrt(jnp.maximum(jnp.sum(jnp.square(x), axis=-1, keepdims=True),
+                                         eps ** 2))
 
 
 def sample_descriptors(desc_map: ArrayLike, keypoints_xy: ArrayLike,
@@ -169,7 +175,7 @@ def sample_descriptors(desc_map: ArrayLike, keypoints_xy: ArrayLike,
     if mode == "nearest":
         j = jnp.clip(jnp.floor(keypoints_xy[:, 0] / stride), 0, w - 1).astype(jnp.int32)
         i = jnp.clip(jnp.floor(keypoints_xy[:, 1] / stride), 0, h - 1).astype(jnp.int32)
-        return _normalise(desc_map[i, j])
+        return l2_normalize(desc_map[i, j])
     if mode != "bilinear":
         raise ValueError(f"mode must be 'bilinear' or 'nearest'; got {mode!r}")
     uv = keypoints_to_grid(keypoints_xy, stride)
@@ -183,7 +189,7 @@ def sample_descriptors(desc_map: ArrayLike, keypoints_xy: ArrayLike,
     fv = (v - i0)[:, None]
     top = desc_map[i0, j0] * (1 - fu) + desc_map[i0, j1] * fu
     bottom = desc_map[i1, j0] * (1 - fu) + desc_map[i1, j1] * fu
-    return _normalise(top * (1 - fv) + bottom * fv)
+    return l2_normalize(top * (1 - fv) + bottom * fv)
 
 
 def template_keypoint_descriptors(template_maps: ArrayLike, template_keypoints: ArrayLike,

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from mvkp_jax.correspondence import CELL_CENTRE_OFFSET, DEFAULT_STRIDE
+from mvkp_jax.correspondence import CELL_CENTRE_OFFSET, DEFAULT_STRIDE, NORM_EPS, l2_normalize
 from mvkp_jax.models.conv_stn import conv_stn_block
 from mvkp_jax.models.layers import ConvBN, Inception, conv_bn_same, max_pool, pool_output_size
 
@@ -53,7 +53,8 @@ class EncoderConfig:
       use_conv_stn: conv spatial transformer on inception_4a's branches 2 and 3.
       input_size: the square input size this preset is meant for (images of any size work).
       input_norm: 'inception' (2 x - 1, matches converted torchvision weights) or 'imagenet'.
-      eps: added to the squared norm before the L2 normalisation (all-zero safe).
+      eps: lower bound of the descriptor norm in the L2 normalisation
+        (``correspondence.l2_normalize``: all-zero safe).
       c5_kernel: kernel of the Inception blocks' "5x5" branch. torchvision's GoogLeNet uses 3
         there (so its converted weights need 3, the default); the authors' Caffe GoogLeNet
         uses 5 (the ``paper`` config, trained from scratch).
@@ -65,7 +66,7 @@ class EncoderConfig:
     use_conv_stn: bool = True
     input_size: int = 96
     input_norm: Literal["inception", "imagenet"] = "inception"
-    eps: float = 1e-12
+    eps: float = NORM_EPS
     c5_kernel: int = 3
     stn_loc_convs: int = 2
 
@@ -80,11 +81,6 @@ class EncoderConfig:
         if self.input_norm not in ("inception", "imagenet"):
             raise ValueError(f"input_norm must be 'inception' or 'imagenet', got "
                              f"{self.input_norm!r}")
-
-
-def l2_normalize(x: jax.Array, eps: float = 1e-12) -> jax.Array:
-    """x / ||x|| over the last axis; eps keeps the value and gradient finite at x = 0."""
-    return x * jax.lax.rsqrt(jnp.sum(jnp.square(x), axis=-1, keepdims=True) + eps)
 
 
 def check_images(images: jax.Array) -> None:
