@@ -3,7 +3,7 @@
     python -m benchmarks.inference [--quick]
 
 The estimator is built without training (random init, CPU preset widths) from
-``CorrespondencePoseModel(config)`` and template views rendered by
+``CorrespondencePoseModel(pose_model_config(config))`` and template views rendered by
 ``render_template_views("chair", m, size)``. For each case it times the logits path
 (encoder on the query, correspondence maps, pose network):
 
@@ -46,6 +46,7 @@ from experiments.configs import default as default_config
 from mvkp_jax import runtime
 from mvkp_jax.data.clean_renders import render_template_views
 from mvkp_jax.inference import PoseEstimator
+from mvkp_jax.model_config import pose_model_config
 from mvkp_jax.models import layers
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 
@@ -70,7 +71,7 @@ def build_estimator(config: ml_collections.ConfigDict
     m, size = int(config.model.num_views), int(config.data.image_size)
     templates = render_template_views(config.category, m, size,
                                       elevation=float(config.model.template_elevation))
-    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
     return PoseEstimator(config, model, templates), templates
 
 

@@ -31,7 +31,8 @@ from benchmarks.harness import (
     write_results,
 )
 from mvkp_jax import losses, runtime
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, pose_bins
+from mvkp_jax.model_config import pose_bins, pose_model_config
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train import feature_cache
 from mvkp_jax.train import pose as stage2
 from mvkp_jax.train.experiment_state import stage_train_state
@@ -57,7 +58,7 @@ def _augment(config):
 
 def build(config):
     """(uncached step, cached step, their batches, state, encode fn) at ``config``."""
-    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
     graphdef, state, tx = stage_train_state(config, model, "pose")
     bins = pose_bins(config)
     pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))

@@ -57,14 +57,15 @@ from mvkp_jax import losses, runtime
 from mvkp_jax.decoding import encode_angles
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.losses.pose import POSE_LOSS_KINDS
-from mvkp_jax.models import layers
-from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import (
-    CorrespondencePoseModel,
+from mvkp_jax.model_config import (
     correspondence_size,
     encoder_config,
     pose_bins,
+    pose_model_config,
 )
+from mvkp_jax.models import layers
+from mvkp_jax.models.encoder import DescriptorEncoder
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train.descriptor import make_descriptor_loss_fn
 from mvkp_jax.train.experiment_state import stage_train_state
 from mvkp_jax.train.pose import make_pose_loss_fn
@@ -194,7 +195,7 @@ def build_jax(case: Case, config: ml_collections.ConfigDict):
         else:
             loss_fn = make_template_pair_loss_fn(contrastive, stride=DescriptorEncoder.stride)
     else:
-        model = CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+        model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
         pose_loss = losses.get_pose_loss(config.pose.loss,
                                          weights=tuple(config.pose.loss_weights))
         loss_fn = make_pose_loss_fn(pose_loss, pose_bins(config), finetune_encoder=False)

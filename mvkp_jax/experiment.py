@@ -10,10 +10,11 @@ from typing import Any
 import ml_collections
 from flax import nnx
 
+from mvkp_jax import model_config
 from mvkp_jax import workdir as wd
 from mvkp_jax.errors import CheckpointError
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, encoder_config
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import abstract_train_state
 
@@ -34,11 +35,11 @@ def build_model(config: ml_collections.ConfigDict, stage: str, *, rngs: nnx.Rngs
                 ) -> nnx.Module:
     """The model a stage trains: the encoder (descriptor), the method (pose), the baseline."""
     if stage == "descriptor":
-        return DescriptorEncoder(encoder_config(config), rngs=rngs)
+        return DescriptorEncoder(model_config.encoder_config(config), rngs=rngs)
     if stage == "pose":
-        return CorrespondencePoseModel(config, rngs=rngs)
+        return CorrespondencePoseModel(model_config.pose_model_config(config), rngs=rngs)
     if stage == "baseline":
-        return ViewpointBaseline(config, rngs=rngs)
+        return ViewpointBaseline(model_config.baseline_config(config), rngs=rngs)
     raise ValueError(f"unknown stage {stage!r}; valid: ('descriptor', 'pose', 'baseline')")
 
 

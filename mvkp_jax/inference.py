@@ -29,13 +29,13 @@ import numpy as np
 from absl import logging
 from flax import nnx
 
-from mvkp_jax import correspondence, image_files, preprocess, runtime
+from mvkp_jax import correspondence, image_files, model_config, preprocess, runtime
 from mvkp_jax import workdir as wd
 from mvkp_jax.batching import map_batches
 from mvkp_jax.calibration import THRESHOLD_DEG, PlattCalibration
 from mvkp_jax.decoding import decode_angles, pose_score
 from mvkp_jax.experiment import restore_model
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline, pose_bins
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
 
 OUTPUT_KEYS = ("azimuth", "elevation", "tilt", "confidence", "raw_confidence", "calibrated")
 
@@ -56,7 +56,7 @@ class PoseEstimator:
                  templates: Mapping[str, np.ndarray] | None = None, *,
                  decode: str | None = None, calibration: PlattCalibration | None = None):
         self.config = config
-        self.bins = pose_bins(config)
+        self.bins = model_config.pose_bins(config)
         self.image_size = int(config.data.image_size)
         self.decode = decode or str(config.pose.decode)
         self.workdir: Path | None = None

@@ -24,13 +24,14 @@ from mvkp_jax.data.batch import SUPERVISIONS, make_pair_batch  # noqa: F401 - SU
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData, prepare_data
 from mvkp_jax.errors import ConfigError
-from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import (
-    CorrespondencePoseModel,
-    ViewpointBaseline,
+from mvkp_jax.model_config import (
+    baseline_config,
     encoder_config,
     pose_bins,
+    pose_model_config,
 )
+from mvkp_jax.models.encoder import DescriptorEncoder
+from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import feature_cache, sharding
 from mvkp_jax.train import pose as stage2
@@ -198,7 +199,7 @@ def train_pose_stage(config: ml_collections.ConfigDict, workdir: Path, data: Exp
                      writer: MetricWriter, encoder_graphdef: nnx.GraphDef,
                      encoder_state: TrainState) -> tuple[nnx.GraphDef, TrainState]:
     """Stage 2 on top of the stage-1 encoder. Returns (graphdef, state)."""
-    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(int(config.seed) + 1))
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(int(config.seed) + 1))
     nnx.update(model.encoder, encoder_state.params, encoder_state.rest)
     finetune = bool(config.pose.finetune_encoder)
     graphdef, state, tx = stage_train_state(config, model, "pose")
@@ -256,7 +257,7 @@ def train_pose_stage(config: ml_collections.ConfigDict, workdir: Path, data: Exp
 def train_baseline_stage(config: ml_collections.ConfigDict, workdir: Path, data: ExperimentData,
                          writer: MetricWriter) -> tuple[nnx.GraphDef, TrainState]:
     """Direct viewpoint classification with the method's total step budget."""
-    model = ViewpointBaseline(config, rngs=nnx.Rngs(int(config.seed)))
+    model = ViewpointBaseline(baseline_config(config), rngs=nnx.Rngs(int(config.seed)))
     graphdef, state, tx = stage_train_state(config, model, "baseline")
     bins = pose_bins(config)
     pose_loss = losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))

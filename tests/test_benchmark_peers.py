@@ -10,7 +10,7 @@ from benchmarks import inference as inference_bench
 from benchmarks import train_step as bench
 from benchmarks.peers.subprocess_peer import torch_python
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import pose_bins
+from mvkp_jax.model_config import pose_bins
 
 needs_torch = pytest.mark.skipif(torch_python() is None,
                                  reason=".venv-torch/bin/python not found (run `make torch-env`)")

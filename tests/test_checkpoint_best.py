@@ -12,6 +12,7 @@ from flax import nnx
 from experiments.configs import smoke
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.keypoints import get_schema
+from mvkp_jax.model_config import pose_model_config
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import abstract_train_state
@@ -104,7 +105,8 @@ def test_best_value_carries_over_on_resume(tmp_path):
 
 def _random_state(config, seed: int, step: int):
     """A pose train state of the smoke config's shapes with random values (no training)."""
-    model = nnx.eval_shape(lambda: CorrespondencePoseModel(config, rngs=nnx.Rngs(0)))
+    model = nnx.eval_shape(lambda: CorrespondencePoseModel(pose_model_config(config),
+                                                           rngs=nnx.Rngs(0)))
     abstract = abstract_train_state(config, model, "pose")
     rng = np.random.default_rng(seed)
 

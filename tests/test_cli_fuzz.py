@@ -22,8 +22,9 @@ from flax import nnx
 
 from experiments.configs import smoke
 from mvkp_jax.data import synthetic
+from mvkp_jax.model_config import encoder_config, pose_model_config
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, encoder_config
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import stage_train_state
 from mvkp_jax.workdir import save_config
@@ -68,7 +69,8 @@ def templates(tmp_path_factory):
     save_config(config, flipped)
     encoder = DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(0))
     for stage, model in [("descriptor", encoder),
-                         ("pose", CorrespondencePoseModel(config, rngs=nnx.Rngs(1)))]:
+                         ("pose", CorrespondencePoseModel(pose_model_config(config),
+                                                          rngs=nnx.Rngs(1)))]:
         _, state, _ = stage_train_state(config, model, stage)
         ckpt = Checkpointer(flipped, stage)
         ckpt.save(0, state, {"step": 0, "stage": stage})

@@ -12,7 +12,8 @@ from experiments.configs import smoke
 from mvkp_jax import losses
 from mvkp_jax import workdir as wd
 from mvkp_jax.data.sampling import ArrayDataset
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, pose_bins
+from mvkp_jax.model_config import pose_bins, pose_model_config
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train import feature_cache
 from mvkp_jax.train import pose as stage2
 
@@ -22,7 +23,7 @@ AUGMENT = {"color_prob": 0.5, "color_range": (0.8, 1.2), "resize_prob": 0.5,
 
 def _model_and_inputs(seed=0, b=4):
     config = smoke.get_config()
-    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(seed))
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(seed))
     rng = np.random.default_rng(seed)
     size = int(config.data.image_size)
     images = rng.uniform(0, 1, (b, size, size, 3)).astype(np.float32)

@@ -17,8 +17,9 @@ from mvkp_jax.data.sources import prepare_data
 from mvkp_jax.evaluation import load_predictions
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.metrics import pose_errors_deg
+from mvkp_jax.model_config import encoder_config, pose_bins, pose_model_config
 from mvkp_jax.models.encoder import DescriptorEncoder
-from mvkp_jax.models.pose_model import CorrespondencePoseModel, encoder_config, pose_bins
+from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import pose as stage2
 from mvkp_jax.train.checkpoint import CheckpointError
@@ -180,7 +181,7 @@ def test_both_stages_overfit_a_small_batch(trained):
     seen = _fit(encoder, config, "descriptor", loss_fn, make_pair_batch(images, pool), 25)
     assert seen[-1] < 0.6 * seen[0], seen
 
-    model = CorrespondencePoseModel(config, rngs=nnx.Rngs(1))
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(1))
     views = data.template_views
     desc = model.template_descriptors(views["image"], views["keypoints"])
     pose_loss = losses.get_pose_loss("cross_entropy")

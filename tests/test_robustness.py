@@ -25,6 +25,7 @@ from mvkp_jax import losses, pipeline
 from mvkp_jax.data.batch import validate_batch
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.keypoints import get_schema
+from mvkp_jax.model_config import pose_model_config
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.loop import LoopConfig, NonFiniteLossError, run_loop
@@ -122,7 +123,7 @@ def test_more_views_than_azimuth_bins():
     config.model.num_views = 40
     config.model.pose.bins = (36, 18, 10)
     with pytest.raises(ValueError, match="num_views=40 exceeds the 36 azimuth bins"):
-        CorrespondencePoseModel(config, rngs=nnx.Rngs(0))
+        CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
 
 
 # ----------------------------------------------------------------------------- images
@@ -137,7 +138,8 @@ def estimator():
     rng = np.random.default_rng(0)
     templates = {"image": rng.uniform(size=(m, s, s, 3)).astype(np.float32),
                  "keypoints": rng.uniform(4, s - 4, size=(m, n, 2)).astype(np.float32)}
-    return PoseEstimator(config, CorrespondencePoseModel(config, rngs=nnx.Rngs(0)), templates)
+    model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
+    return PoseEstimator(config, model, templates)
 
 
 def test_prepare_converts_common_layouts(estimator):

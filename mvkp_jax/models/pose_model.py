@@ -1,77 +1,125 @@
-"""The method's full forward pass, and the direct-classification baseline, from a config.
+"""The method's full forward pass, and the direct-classification baseline, from typed configs.
 
-``CorrespondencePoseModel``: query images -> descriptor maps L(I2); template keypoint
-descriptors (m, N, d) -> correspondence maps mvK (B, h', w', m*N) -> ``PoseNetwork`` (with L(I2)
-as its second input) -> azimuth / elevation / tilt logits.
+``CorrespondencePoseModel(PoseModelConfig)``: query images -> descriptor maps L(I2); template
+keypoint descriptors (m, N, d) -> correspondence maps mvK (B, h', w', m*N) -> ``PoseNetwork``
+(with L(I2) as its second input) -> azimuth / elevation / tilt logits.
 
-``ViewpointBaseline``: the same encoder trunk, then the pose network's Inception trunk and heads
-directly on L(I2) with no correspondence (Render-for-CNN-style classification of the image).
+``ViewpointBaseline(BaselineConfig)``: the same encoder trunk, then the pose network's
+Inception trunk and heads directly on L(I2) with no correspondence (Render-for-CNN-style
+classification of the image).
+
+The configs are frozen dataclasses; ``mvkp_jax.model_config`` builds them from an experiment
+config. Defaults are the small CPU preset (``experiments/configs/default.py``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
-import ml_collections
 from flax import nnx
 
 from mvkp_jax import correspondence
 from mvkp_jax.geometry import PoseBins, make_pose_bins
-from mvkp_jax.keypoints import get_schema
 from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
 from mvkp_jax.models.pose_net import PoseNetwork
 
 
-def encoder_config(config: ml_collections.ConfigDict) -> EncoderConfig:
-    """The encoder hyper-parameters of an experiment config."""
-    e = config.model.encoder
-    return EncoderConfig(width=float(e.width), descriptor_dim=int(e.descriptor_dim),
-                         use_conv_stn=bool(e.use_conv_stn),
-                         input_size=int(config.data.image_size),
-                         c5_kernel=int(e.get("c5_kernel", 3)),
-                         stn_loc_convs=int(e.get("stn_loc_convs", 2)))
+@dataclasses.dataclass(frozen=True)
+class PoseModelConfig:
+    """Hyper-parameters of ``CorrespondencePoseModel``.
+
+    Attributes:
+      num_keypoints: N, keypoints of the category's schema.
+      num_views: m, template views (at most the azimuth bins).
+      encoder: the descriptor encoder; its ``input_size`` is the image side S.
+      bins: (n_az, n_el, n_tilt) logits per head.
+      variant, temperature, resize_to: the correspondence maps
+        (``correspondence.correspondence_maps``); ``resize_to`` (None: no resize) applies to
+        the "authors" variant only.
+      pose_width, use_query_branch, dropout: the ``PoseNetwork``'s.
+    """
+
+    num_keypoints: int
+    num_views: int = 3
+    encoder: EncoderConfig = EncoderConfig()
+    bins: tuple[int, ...] = (360, 90, 50)
+    variant: correspondence.Variant = "softmax"
+    temperature: float = correspondence.DEFAULT_TEMPERATURE
+    resize_to: int | None = None
+    pose_width: float = 0.25
+    use_query_branch: bool = True
+    dropout: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.num_views < 1:
+            raise ValueError(f"num_views must be >= 1, got {self.num_views}")
+        n_az = self.pose_bins.azimuth.num_bins
+        if self.num_views > n_az:
+            raise ValueError(f"num_views={self.num_views} exceeds the {n_az} azimuth bins: "
+                             "template views would share a bin")
+        if self.num_keypoints < 1:
+            raise ValueError(f"num_keypoints must be >= 1, got {self.num_keypoints}")
+        if self.variant not in correspondence.VARIANTS:
+            raise ValueError(f"variant must be one of {correspondence.VARIANTS}; got "
+                             f"{self.variant!r}")
+        if self.resize_to is not None and self.resize_to < 1:
+            raise ValueError(f"resize_to must be None (no resize) or >= 1; got {self.resize_to}")
+
+    @property
+    def image_size(self) -> int:
+        """S, the side of the square input images."""
+        return self.encoder.input_size
+
+    @property
+    def map_size(self) -> int:
+        """Side of the correspondence maps fed to the pose network."""
+        if self.variant == "authors" and self.resize_to is not None:
+            return self.resize_to
+        return DescriptorEncoder.output_size(self.image_size)
+
+    @property
+    def pose_bins(self) -> PoseBins:
+        return make_pose_bins(self.bins)
 
 
-def pose_bins(config: ml_collections.ConfigDict) -> PoseBins:
-    return make_pose_bins(tuple(config.model.pose.bins))
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """Hyper-parameters of ``ViewpointBaseline`` (fields as in ``PoseModelConfig``)."""
 
+    encoder: EncoderConfig = EncoderConfig()
+    bins: tuple[int, ...] = (360, 90, 50)
+    pose_width: float = 0.25
+    dropout: float = 0.5
 
-def correspondence_size(config: ml_collections.ConfigDict) -> int:
-    """Side of the correspondence maps fed to the pose network."""
-    c = config.model.correspondence
-    if c.variant == "authors" and c.get("resize_to"):
-        return int(c.resize_to)
-    return DescriptorEncoder.output_size(int(config.data.image_size))
+    @property
+    def pose_bins(self) -> PoseBins:
+        return make_pose_bins(self.bins)
 
 
 class CorrespondencePoseModel(nnx.Module):
     """Encoder + multi-view correspondence + pose network.
 
     Args:
-      config: experiment config (model.encoder, model.pose, model.correspondence,
-        model.num_views, data.image_size, category).
+      config: hyper-parameters (see ``PoseModelConfig``).
       rngs: parameter initialisation keys.
     """
 
-    def __init__(self, config: ml_collections.ConfigDict, *, rngs: nnx.Rngs):
-        m = int(config.model.num_views)
-        if m < 1:
-            raise ValueError(f"model.num_views must be >= 1, got {m}")
-        bins = pose_bins(config)
-        if m > bins.azimuth.num_bins:
-            raise ValueError(f"model.num_views={m} exceeds the {bins.azimuth.num_bins} azimuth "
-                             "bins: template views would share a bin")
-        self.num_views = m
-        self.num_keypoints = get_schema(config.category).num_keypoints
-        self.variant = str(config.model.correspondence.variant)
-        self.temperature = float(config.model.correspondence.temperature)
-        self.resize_to = config.model.correspondence.get("resize_to", None) or None
-        self.encoder = DescriptorEncoder(encoder_config(config), rngs=rngs)
+    def __init__(self, config: PoseModelConfig, *, rngs: nnx.Rngs):
+        self.config = config
+        self.encoder = DescriptorEncoder(config.encoder, rngs=rngs)
         self.pose_net = PoseNetwork(
-            m * self.num_keypoints, int(config.model.encoder.descriptor_dim),
-            correspondence_size(config), bins_counts=tuple(config.model.pose.bins),
-            width=float(config.model.pose.width),
-            use_query_branch=bool(config.model.pose.use_query_branch),
-            dropout=float(config.model.pose.dropout), rngs=rngs)
+            config.num_views * config.num_keypoints, config.encoder.descriptor_dim,
+            config.map_size, bins_counts=config.bins, width=config.pose_width,
+            use_query_branch=config.use_query_branch, dropout=config.dropout, rngs=rngs)
+
+    @property
+    def num_views(self) -> int:
+        return self.config.num_views
+
+    @property
+    def num_keypoints(self) -> int:
+        return self.config.num_keypoints
 
     def template_descriptors(self, template_images: jax.Array, template_keypoints: jax.Array,
                              *, train: bool = False) -> jax.Array:
@@ -98,10 +146,11 @@ class CorrespondencePoseModel(nnx.Module):
     def correspondence_maps(self, query_desc: jax.Array, template_desc: jax.Array,
                             template_mask: jax.Array | None = None) -> jax.Array:
         """mvK (B, h', w', m*N) of (B, h, w, d) query maps against (m, N, d) descriptors."""
+        c = self.config
         return correspondence.correspondence_maps(
-            query_desc, template_desc, variant=self.variant, temperature=self.temperature,
+            query_desc, template_desc, variant=c.variant, temperature=c.temperature,
             keypoint_mask=template_mask,
-            resize_to=self.resize_to if self.variant == "authors" else None)
+            resize_to=c.resize_to if c.variant == "authors" else None)
 
     def __call__(self, images: jax.Array, template_desc: jax.Array,
                  template_mask: jax.Array | None = None, *, train: bool = False,
@@ -119,15 +168,21 @@ class CorrespondencePoseModel(nnx.Module):
 
 
 class ViewpointBaseline(nnx.Module):
-    """Direct viewpoint classification: encoder trunk -> Inception trunk -> angle heads."""
+    """Direct viewpoint classification: encoder trunk -> Inception trunk -> angle heads.
 
-    def __init__(self, config: ml_collections.ConfigDict, *, rngs: nnx.Rngs):
-        self.encoder = DescriptorEncoder(encoder_config(config), rngs=rngs)
-        d = int(config.model.encoder.descriptor_dim)
+    Args:
+      config: hyper-parameters (see ``BaselineConfig``).
+      rngs: parameter initialisation keys.
+    """
+
+    def __init__(self, config: BaselineConfig, *, rngs: nnx.Rngs):
+        self.config = config
+        self.encoder = DescriptorEncoder(config.encoder, rngs=rngs)
+        d = config.encoder.descriptor_dim
         self.head = PoseNetwork(
-            d, d, DescriptorEncoder.output_size(int(config.data.image_size)),
-            bins_counts=tuple(config.model.pose.bins), width=float(config.model.pose.width),
-            use_query_branch=False, dropout=float(config.model.pose.dropout), rngs=rngs)
+            d, d, DescriptorEncoder.output_size(config.encoder.input_size),
+            bins_counts=config.bins, width=config.pose_width, use_query_branch=False,
+            dropout=config.dropout, rngs=rngs)
 
     def __call__(self, images: jax.Array, *, train: bool = False,
                  key: jax.Array | None = None) -> dict[str, jax.Array]:

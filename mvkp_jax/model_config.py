@@ -1,0 +1,61 @@
+"""An experiment config (``experiments/configs``) mapped onto the models' typed configs.
+
+``models/`` takes frozen dataclasses (``EncoderConfig``, ``PoseModelConfig``,
+``BaselineConfig``) and never reads an experiment config; this module is the one place that
+knows which experiment fields (``model.*``, ``data.image_size``, ``category``) feed them.
+Pipeline, evaluation, inference, ``experiment.build_model``, benchmarks and tests all build
+models through it.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from mvkp_jax.geometry import PoseBins, make_pose_bins
+from mvkp_jax.keypoints import get_schema
+from mvkp_jax.models.encoder import EncoderConfig
+from mvkp_jax.models.pose_model import BaselineConfig, PoseModelConfig
+
+
+def encoder_config(config: ml_collections.ConfigDict) -> EncoderConfig:
+    """``model.encoder`` and ``data.image_size`` -> the encoder's hyper-parameters."""
+    e = config.model.encoder
+    return EncoderConfig(width=float(e.width), descriptor_dim=int(e.descriptor_dim),
+                         use_conv_stn=bool(e.use_conv_stn),
+                         input_size=int(config.data.image_size),
+                         c5_kernel=int(e.get("c5_kernel", 3)),
+                         stn_loc_convs=int(e.get("stn_loc_convs", 2)))
+
+
+def _bins(config: ml_collections.ConfigDict) -> tuple[int, ...]:
+    return tuple(int(n) for n in config.model.pose.bins)
+
+
+def pose_model_config(config: ml_collections.ConfigDict) -> PoseModelConfig:
+    """The method's model (``CorrespondencePoseModel``) of an experiment config."""
+    c, p = config.model.correspondence, config.model.pose
+    resize_to = c.get("resize_to", None)  # 0 / None: no resize
+    return PoseModelConfig(
+        num_keypoints=get_schema(config.category).num_keypoints,
+        num_views=int(config.model.num_views), encoder=encoder_config(config),
+        bins=_bins(config), variant=str(c.variant), temperature=float(c.temperature),
+        resize_to=int(resize_to) if resize_to else None,
+        pose_width=float(p.width), use_query_branch=bool(p.use_query_branch),
+        dropout=float(p.dropout))
+
+
+def baseline_config(config: ml_collections.ConfigDict) -> BaselineConfig:
+    """The baseline's model (``ViewpointBaseline``) of an experiment config."""
+    p = config.model.pose
+    return BaselineConfig(encoder=encoder_config(config), bins=_bins(config),
+                          pose_width=float(p.width), dropout=float(p.dropout))
+
+
+def pose_bins(config: ml_collections.ConfigDict) -> PoseBins:
+    """The angle binning of the pose heads (``model.pose.bins``)."""
+    return make_pose_bins(_bins(config))
+
+
+def correspondence_size(config: ml_collections.ConfigDict) -> int:
+    """Side of the correspondence maps fed to the pose network."""
+    return pose_model_config(config).map_size

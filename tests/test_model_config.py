@@ -1,0 +1,115 @@
+"""model_config maps experiment configs onto the models' typed configs; models/ reads none."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+from flax import nnx
+
+from experiments.configs import default, paper, smoke
+from mvkp_jax import experiment, model_config
+from mvkp_jax.keypoints import get_schema
+from mvkp_jax.models import pose_model
+from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
+from mvkp_jax.models.pose_model import (
+    BaselineConfig,
+    CorrespondencePoseModel,
+    PoseModelConfig,
+    ViewpointBaseline,
+)
+
+MODELS = Path(pose_model.__file__).parent
+
+
+def test_models_read_no_experiment_config():
+    for path in MODELS.glob("*.py"):
+        assert "ml_collections" not in path.read_text(), path
+
+
+@pytest.mark.parametrize("get_config", [default.get_config, smoke.get_config,
+                                        paper.get_config])
+def test_pose_model_config_mirrors_the_experiment_config(get_config):
+    config = get_config()
+    typed = model_config.pose_model_config(config)
+    c, e, p = config.model.correspondence, config.model.encoder, config.model.pose
+    assert typed.num_keypoints == get_schema(config.category).num_keypoints
+    assert typed.num_views == config.model.num_views
+    assert typed.encoder == model_config.encoder_config(config)
+    assert (typed.encoder.width, typed.encoder.descriptor_dim, typed.encoder.input_size) == (
+        e.width, e.descriptor_dim, config.data.image_size)
+    assert typed.bins == tuple(p.bins) and typed.pose_bins.counts == tuple(p.bins)
+    assert (typed.variant, typed.temperature) == (c.variant, c.temperature)
+    assert typed.resize_to == (c.resize_to or None)
+    assert (typed.pose_width, typed.use_query_branch, typed.dropout) == (
+        p.width, p.use_query_branch, p.dropout)
+    baseline = model_config.baseline_config(config)
+    assert (baseline.encoder, baseline.bins, baseline.pose_width, baseline.dropout) == (
+        typed.encoder, typed.bins, typed.pose_width, typed.dropout)
+    assert model_config.pose_bins(config).counts == tuple(p.bins)
+    hash(typed), hash(baseline)  # static model attributes must be hashable
+
+
+def test_correspondence_size():
+    config = default.get_config()
+    assert model_config.correspondence_size(config) == DescriptorEncoder.output_size(
+        config.data.image_size)
+    config.model.correspondence.variant = "authors"
+    config.model.correspondence.resize_to = 12
+    assert model_config.correspondence_size(config) == 12
+    config.model.correspondence.resize_to = 0  # 0: no resize
+    assert model_config.pose_model_config(config).resize_to is None
+    assert model_config.correspondence_size(config) == DescriptorEncoder.output_size(
+        config.data.image_size)
+
+
+def test_defaults_are_the_default_experiment_config():
+    config = default.get_config()
+    n = get_schema(config.category).num_keypoints
+    assert model_config.pose_model_config(config) == PoseModelConfig(num_keypoints=n)
+    assert model_config.baseline_config(config) == BaselineConfig()
+    assert model_config.encoder_config(config) == EncoderConfig()
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"num_views": 0}, "num_views must be >= 1"),
+    ({"num_views": 40, "bins": (36, 18, 10)}, "num_views=40 exceeds the 36 azimuth bins"),
+    ({"num_keypoints": 0}, "num_keypoints"),
+    ({"variant": "cosine"}, "variant must be one of"),
+    ({"resize_to": 0}, "resize_to"),
+    ({"bins": (36, 18)}, "counts must be"),
+])
+def test_pose_model_config_refuses(changes, match):
+    with pytest.raises(ValueError, match=match):
+        PoseModelConfig(**{"num_keypoints": 10, **changes})
+
+
+def test_models_are_built_from_the_typed_configs():
+    config = smoke.get_config()
+    typed = model_config.pose_model_config(config)
+    model = CorrespondencePoseModel(typed, rngs=nnx.Rngs(0))
+    assert model.config is typed and model.encoder.config is typed.encoder
+    assert (model.num_views, model.num_keypoints) == (typed.num_views, typed.num_keypoints)
+    assert model.pose_net.num_maps == typed.num_views * typed.num_keypoints
+    assert model.pose_net.input_size == typed.map_size
+    assert model.pose_net.use_query_branch == typed.use_query_branch
+    no_query = CorrespondencePoseModel(dataclasses.replace(typed, use_query_branch=False),
+                                       rngs=nnx.Rngs(0))
+    assert not no_query.pose_net.use_query_branch
+    built = {stage: experiment.build_model(config, stage, rngs=nnx.Rngs(0))
+             for stage in ("descriptor", "pose", "baseline")}
+    assert isinstance(built["descriptor"], DescriptorEncoder)
+    assert built["pose"].config == typed
+    assert isinstance(built["baseline"], ViewpointBaseline)
+    assert built["baseline"].config == model_config.baseline_config(config)
+
+
+def test_parameter_tree_names_are_the_checkpoint_layout():
+    """Checkpoints restore by these names: the typed configs must not rename them."""
+    config = smoke.get_config()
+    for stage, top in (("pose", {"encoder", "pose_net"}), ("baseline", {"encoder", "head"})):
+        model = nnx.eval_shape(lambda s=stage: experiment.build_model(config, s,
+                                                                      rngs=nnx.Rngs(0)))
+        _, params, _ = nnx.split(model, nnx.Param, ...)
+        assert set(nnx.to_pure_dict(params)) == top, stage
