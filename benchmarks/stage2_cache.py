@@ -2,7 +2,7 @@
 
   python -m benchmarks.stage2_cache [--config=experiments/configs/cpu_full.py] [--record]
 
-Both steps are the project's own (``pipeline.train_pose_stage`` builds the same ones): the
+Both steps are the project's own (``stages.pose_stage`` builds the same ones): the
 uncached step runs augmentation, the frozen encoder and the pose network on images; the cached
 step runs the pose network on float16 maps from ``train.feature_cache``. Same model, batch,
 optimiser and state; the two are timed in alternating rounds so that machine noise hits both,
