@@ -21,7 +21,7 @@ from absl import logging
 
 from mvkp_jax import atomic, geometry
 from mvkp_jax import workdir as wd
-from mvkp_jax.data import clean_renders, synthetic
+from mvkp_jax.data import clean_renders, synthetic, synthetic_format
 from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.real import make_source
 from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset, SubsetDataset
@@ -76,8 +76,9 @@ class ExperimentData:
     template_pool: dict[str, np.ndarray]   # random template renders (stage 1)
     template_views: dict[str, np.ndarray]  # the m fixed views (stage 2)
     clean: Dataset | None = None           # "D" regime renders of other instances
-    # Shifted test splits of a synthetic set when it has them (``synthetic.EXTRA_SPLITS``:
-    # "test_ood", the held-out styles; "test_appearance", held-out appearance), by name.
+    # Shifted test splits of a synthetic set when it has them
+    # (``synthetic_format.EXTRA_SPLITS``: "test_ood", the held-out styles; "test_appearance",
+    # held-out appearance), by name.
     extra: dict[str, Dataset] = dataclasses.field(default_factory=dict)
     _loaded: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict,
                                                                   repr=False)
@@ -179,8 +180,8 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
             raise ConfigError(f"the data set in {root} was made with other arguments (differ: "
                               f"{getattr(err, 'fields', '?')}) than this config: use a new "
                               "workdir or data.root") from err
-    splits = tuple(synthetic.load_synthetic(root, split, cache_images=True)
-                   for split in synthetic.SPLITS)
+    splits = tuple(synthetic_format.load_synthetic(root, split, cache_images=True)
+                   for split in synthetic_format.SPLITS)
     # A set given by data.root has its own counts; its class and image size must match.
     made = splits[0]
     if made.category != config.category or made.image_size != int(d.image_size):
@@ -195,9 +196,11 @@ def _synthetic_root(config, workdir: Path) -> Path:
 
 
 def _synthetic_extra_splits(config, workdir: Path) -> dict[str, Dataset]:
-    """The non-empty shifted test splits (``synthetic.EXTRA_SPLITS``) of the synthetic set."""
-    loaded = {s: synthetic.load_synthetic(_synthetic_root(config, workdir), s, cache_images=True)
-              for s in synthetic.EXTRA_SPLITS}
+    """The non-empty shifted test splits (``synthetic_format.EXTRA_SPLITS``) of the
+    synthetic set."""
+    root = _synthetic_root(config, workdir)
+    loaded = {s: synthetic_format.load_synthetic(root, s, cache_images=True)
+              for s in synthetic_format.EXTRA_SPLITS}
     return {s: ds for s, ds in loaded.items() if len(ds)}
 
 
@@ -234,11 +237,11 @@ def load_split(config: ml_collections.ConfigDict, workdir: str | Path, split: st
     ``config`` (``prepare_data``), without generating, rendering or loading the others."""
     names = ("train", "val", "test")
     if config.data.source == "synthetic":
-        if split not in names + synthetic.EXTRA_SPLITS:
+        if split not in names + synthetic_format.EXTRA_SPLITS:
             raise ValueError(f"unknown split {split!r}; valid: "
-                             f"{', '.join(names + synthetic.EXTRA_SPLITS)}")
-        dataset = synthetic.load_synthetic(_synthetic_root(config, Path(workdir)), split,
-                                           cache_images=True)
+                             f"{', '.join(names + synthetic_format.EXTRA_SPLITS)}")
+        dataset = synthetic_format.load_synthetic(_synthetic_root(config, Path(workdir)),
+                                                  split, cache_images=True)
     else:
         if split not in names:
             raise ValueError(f"unknown split {split!r}; valid: {', '.join(names)}")
