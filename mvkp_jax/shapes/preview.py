@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+import cv2
 import numpy as np
 
-np.infty = np.inf  # pyrender 0.1.45 still uses the alias removed in NumPy 2
-import cv2
+from mvkp_jax import render  # noqa: F401  (first: pyrender's NumPy 2 shim; EGL is the package's)
 import pyrender
 
 from mvkp_jax import geometry
