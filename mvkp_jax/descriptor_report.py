@@ -103,20 +103,25 @@ def _js_bits(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.clip(0.5 * kl(p, m) + 0.5 * kl(q, m), 0.0, 1.0)
 
 
-def identity_hits(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray,
-                  template_vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def peak_keypoint_distances(peaks: np.ndarray, query_kp: np.ndarray) -> np.ndarray:
+    """(B, m, N, N) pixel distance from each map's peak (B, m, N, 2) to every query keypoint
+    (B, N, 2); entry [b, v, k, j] is peak k of view v to keypoint j."""
+    return np.linalg.norm(peaks[:, :, :, None, :] - query_kp[:, None, None, :, :], axis=-1)
+
+
+def identity_hits(dist: np.ndarray, query_vis: np.ndarray, template_vis: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Keypoint-identity outcomes.
 
     Args:
-      peaks: (B, m, N, 2) pixel location of each map's peak.
-      query_kp: (B, N, 2) the test images' keypoints; query_vis: (B, N) bool.
+      dist: (B, m, N, N) ``peak_keypoint_distances`` of the maps' peaks.
+      query_vis: (B, N) bool, keypoint visible in the test image.
       template_vis: (m, N) bool, keypoint visible in the template view.
     Returns:
       hit (B, m, N) bool (the peak is strictly nearer keypoint k than every other visible
       keypoint) and counted (B, m, N) bool (k visible in both, and another keypoint visible).
     """
-    dist = np.linalg.norm(peaks[:, :, :, None, :] - query_kp[:, None, None, :, :], axis=-1)
-    n = query_kp.shape[1]
+    n = dist.shape[-1]
     own = dist[..., np.arange(n), np.arange(n)]                        # (B, m, N)
     others = np.where(np.eye(n, dtype=bool)[None, None] | ~query_vis[:, None, None, :],
                       np.inf, dist)
@@ -126,11 +131,9 @@ def identity_hits(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray
     return (own < nearest_other) & counted, counted
 
 
-def nearest_keypoints(peaks: np.ndarray, query_kp: np.ndarray, query_vis: np.ndarray
-                      ) -> np.ndarray:
-    """(B, m, N) index of the visible query keypoint nearest each peak (peaks (B, m, N, 2),
-    query_kp (B, N, 2), query_vis (B, N)); an image with none visible gets 0."""
-    dist = np.linalg.norm(peaks[:, :, :, None, :] - query_kp[:, None, None, :, :], axis=-1)
+def nearest_keypoints(dist: np.ndarray, query_vis: np.ndarray) -> np.ndarray:
+    """(B, m, N) index of the visible query keypoint nearest each peak (dist (B, m, N, N) from
+    ``peak_keypoint_distances``, query_vis (B, N)); an image with none visible gets 0."""
     return np.where(query_vis[:, None, None, :], dist, np.inf).argmin(-1)
 
 
@@ -234,8 +237,8 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
                 js_count += js.size
     query_kp = np.asarray(test["keypoints"][:n_img], np.float32)
     query_vis = np.asarray(test["keypoint_visible"][:n_img], bool)
-    hit, counted = identity_hits(peaks, query_kp, query_vis,
-                                 np.asarray(views["keypoint_visible"], bool))
+    dist = peak_keypoint_distances(peaks, query_kp)                               # (B, m, N, N)
+    hit, counted = identity_hits(dist, query_vis, np.asarray(views["keypoint_visible"], bool))
     id_hits, id_counts = hit.sum((1, 2)), counted.sum((1, 2))
     per_image.update(identity_hits=id_hits, identity_count=id_counts)
     lo, hi = _ratio_interval(id_hits, id_counts, seed)
@@ -256,7 +259,7 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     view_bins = np.broadcast_to(gap_bins(view_gap)[:, :, None], hit.shape)
     metrics["identity_by_view_gap"] = _binned_ratio(hit, counted, view_bins, num_bins)
 
-    nearest = nearest_keypoints(peaks, query_kp, query_vis)                       # (B, m, N)
+    nearest = nearest_keypoints(dist, query_vis)                       # (B, m, N)
     part = part_of(schema.part_groups, n)
     part_hit = (part[nearest] == part[None, None, :]) & counted
     part_hits = part_hit.sum((1, 2))

@@ -42,15 +42,16 @@ def test_identity_and_nearest_keypoints_hand_built():
     visible = np.array([[True, True, True]])
     # Peaks: k0 at its own point, k1 nearer k2 (x = 16), k2 at x = 4 (nearest k0).
     peaks = np.array([[[[0.0, 0.0], [16.0, 0.0], [4.0, 0.0]]]])
-    hit, counted = descriptor_report.identity_hits(peaks, query, visible,
-                                                   np.array([[True, True, False]]))
+    dist = descriptor_report.peak_keypoint_distances(peaks, query)
+    np.testing.assert_allclose(dist[0, 0, 1], [16.0, 6.0, 4.0])  # peak k1 to each keypoint
+    hit, counted = descriptor_report.identity_hits(dist, visible, np.array([[True, True, False]]))
     np.testing.assert_array_equal(hit, [[[True, False, False]]])
     np.testing.assert_array_equal(counted, [[[True, True, False]]])  # k2 hidden in the view
     np.testing.assert_array_equal(
-        descriptor_report.nearest_keypoints(peaks, query, visible), [[[0, 2, 0]]])
+        descriptor_report.nearest_keypoints(dist, visible), [[[0, 2, 0]]])
     # A hidden query keypoint is never the nearest one.
     np.testing.assert_array_equal(
-        descriptor_report.nearest_keypoints(peaks, query, np.array([[True, True, False]])),
+        descriptor_report.nearest_keypoints(dist, np.array([[True, True, False]])),
         [[[0, 1, 0]]])
 
 
