@@ -46,7 +46,7 @@ $(TORCH_STAMP):
 # Under CI=true the HTML report must be browser-tested (tests/test_html_report.py): get Debian's chromium if missing.
 test: venv torch-env
 	@if [ -n "$(filter 1 true yes on TRUE True,$(CI))" ] && ! command -v chromium >/dev/null; then apt-get update -qq && apt-get install -y -qq chromium; fi
-	$(PY) -m pytest -n 2 --dist loadfile -rfEs tests
+	$(PY) -m pytest -n 2 --dist loadfile -rfEs --durations=25 tests
 
 demo: venv
 	$(PY) -m experiments.demo --workdir=runs/demo

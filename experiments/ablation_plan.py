@@ -105,6 +105,10 @@ def _fmt(d: dict, digits: int) -> str:
             f" (seed sd {d['seed_sd']:.{digits}f})")
 
 
+def _per_seed(d: dict, digits: int) -> str:
+    return ", ".join(f"{v:+.{digits}f}" for v in d["per_seed"])
+
+
 def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, list],
                          seeds: list[int]) -> str:
     """``table.md``, ``results.json`` and plots of an ablation run with several seeds.
@@ -136,9 +140,11 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
                      f"{np.mean(accs[n]['acc_pi_12']):.3f} |")
     if differences:
         lines += ["", "Paired differences, mean over seeds [95% two-level interval] "
-                  "(sd of the per-seed differences):", "",
-                  "| comparison | MedErr (deg) | Acc_pi/6 |", "|---|---:|---:|"]
-        lines += [f"| {k} | {_fmt(d['med_err'], 2)} | {_fmt(d['acc_pi_6'], 3)} |"
+                  "(sd of the per-seed differences), and each seed's own difference:", "",
+                  "| comparison | MedErr (deg) | Acc_pi/6 | per seed: MedErr | per seed: Acc_pi/6 |",
+                  "|---|---:|---:|---:|---:|"]
+        lines += [f"| {k} | {_fmt(d['med_err'], 2)} | {_fmt(d['acc_pi_6'], 3)} | "
+                  f"{_per_seed(d['med_err'], 2)} | {_per_seed(d['acc_pi_6'], 3)} |"
                   for k, d in differences.items()]
     table = "\n".join(lines)
     atomic.write_text(root / "table.md", table + "\n")

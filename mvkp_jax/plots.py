@@ -97,7 +97,8 @@ def plot_metric_vs(xs: Sequence[float], series: Mapping[str, Sequence[float]],
     ``intervals`` maps a series name to one (low, high) per x (or None where unknown), drawn
     as error bars (e.g. 95% bootstrap intervals).
     """
-    fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 3.2), squeeze=False,
+                             layout="constrained")  # no axis label runs into its neighbour
     for ax, (name, ys) in zip(axes.flat, series.items()):
         ys = np.asarray(ys, np.float64)
         bounds = (intervals or {}).get(name)

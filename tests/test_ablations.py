@@ -90,6 +90,9 @@ def test_seeded_summary_gives_means_spreads_and_paired_intervals(tmp_path):
     assert diff["low"] <= diff["difference"] <= diff["high"] < 0
     assert len(diff["per_seed"]) == 3 and diff["seed_sd"] > 0
     assert "| m=3 minus m=1 |" in table and "seed sd" in table
+    row = next(line for line in table.splitlines() if line.startswith("| m=3 minus m=1 |"))
+    per_seed = [float(v) for v in row.split("|")[4].split(",")]  # each seed's MedErr difference
+    np.testing.assert_allclose(per_seed, -0.5 * np.median(base, axis=1), atol=0.006)
     assert (tmp_path / "views.png").stat().st_size > 1000
 
 
