@@ -18,8 +18,9 @@ several thousand that cpu_full trains.
 Measured since on the query-branch data (RESULTS.md, "The views claim with three seeds and
 2,000 test chairs"; 2,000 test chairs, m = 3 without L(I2), seed 0): fine-tuning the encoder
 in stage 2 with the same 2,000 steps raises Acc_pi/6 from 0.328 to 0.409 (+0.082 [+0.056,
-+0.108]), at twice the time (9.4 against 4.7 minutes a run, scoring included). That would take the demo past
-its 15 minutes, so the demo keeps the frozen cache; fine-tuning is the lever to try next.
++0.108]), at twice the time (9.4 against 4.7 minutes a run, scoring included). That would
+take the demo past its 15 minutes, so the demo keeps the frozen cache; fine-tuning is the
+lever to try next.
 """
 
 from experiments.configs import default
