@@ -141,8 +141,8 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     if differences:
         lines += ["", "Paired differences, mean over seeds [95% two-level interval] "
                   "(sd of the per-seed differences), and each seed's own difference:", "",
-                  "| comparison | MedErr (deg) | Acc_pi/6 | per seed: MedErr | per seed: Acc_pi/6 |",
-                  "|---|---:|---:|---:|---:|"]
+                  "| comparison | MedErr (deg) | Acc_pi/6 | per seed: MedErr "
+                  "| per seed: Acc_pi/6 |", "|---|---:|---:|---:|---:|"]
         lines += [f"| {k} | {_fmt(d['med_err'], 2)} | {_fmt(d['acc_pi_6'], 3)} | "
                   f"{_per_seed(d['med_err'], 2)} | {_per_seed(d['acc_pi_6'], 3)} |"
                   for k, d in differences.items()]
