@@ -72,10 +72,16 @@ class PoseModelConfig:
         return self.encoder.input_size
 
     @property
+    def map_resize(self) -> int | None:
+        """The side the query map is resized to before correspondence: ``resize_to`` for the
+        "authors" variant, None (no resize) for every other."""
+        return self.resize_to if self.variant == "authors" else None
+
+    @property
     def map_size(self) -> int:
         """Side of the correspondence maps fed to the pose network."""
-        if self.variant == "authors" and self.resize_to is not None:
-            return self.resize_to
+        if self.map_resize is not None:
+            return self.map_resize
         return DescriptorEncoder.output_size(self.image_size)
 
     @property
@@ -150,7 +156,7 @@ class CorrespondencePoseModel(nnx.Module):
         return correspondence.correspondence_maps(
             query_desc, template_desc, variant=c.variant, temperature=c.temperature,
             keypoint_mask=template_mask,
-            resize_to=c.resize_to if c.variant == "authors" else None)
+            resize_to=c.map_resize)
 
     def __call__(self, images: jax.Array, template_desc: jax.Array,
                  template_mask: jax.Array | None = None, *, train: bool = False,
