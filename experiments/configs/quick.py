@@ -19,8 +19,13 @@ Measured since on the query-branch data (RESULTS.md, "The views claim with three
 2,000 test chairs"; 2,000 test chairs, m = 3 without L(I2), seed 0): fine-tuning the encoder
 in stage 2 with the same 2,000 steps raises Acc_pi/6 from 0.328 to 0.409 (+0.082 [+0.056,
 +0.108]), at twice the time (9.4 against 4.7 minutes a run, scoring included). That would
-take the demo past its 15 minutes, so the demo keeps the frozen cache; fine-tuning is the
-lever to try next.
+take the demo past its 15 minutes, so the demo keeps the frozen cache.
+
+Levers tried at the demo's budget (RESULTS.md, "The demo's levers at its budget"; 600
+validation images, paired intervals): fine-tuning for 1,200 steps (equal wall time), learning
+rate 3e-3, 8 cached copies and 6,000 training images each moved validation Acc_pi/6 by at most
+0.025 from 0.375, every interval containing 0. The accuracy target needs about 96 px and twice
+the steps, which 2 cores do not give in 15 minutes.
 """
 
 from experiments.configs import default
