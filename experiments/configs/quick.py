@@ -24,8 +24,8 @@ take the demo past its 15 minutes, so the demo keeps the frozen cache.
 Levers tried at the demo's budget (RESULTS.md, "The demo's levers at its budget"; 600
 validation images, paired intervals): fine-tuning for 1,200 steps (equal wall time), learning
 rate 3e-3, 8 cached copies and 6,000 training images each moved validation Acc_pi/6 by at most
-0.025 from 0.375, every interval containing 0. The accuracy target needs about 96 px and twice
-the steps, which 2 cores do not give in 15 minutes.
+0.025 from 0.375, every paired interval containing 0. What came near the target (0.495) took
+96 px, 3,000 steps at batch 32: about 4.5x this stage 2, more than 2 cores give in 15 minutes.
 """
 
 from experiments.configs import default
