@@ -259,7 +259,9 @@ def torch_args(case: Case, config: ml_collections.ConfigDict) -> dict[str, Any]:
     e = config.model.encoder
     args: dict[str, Any] = {"stage": case.stage, "width": float(e.width),
                             "descriptor_dim": int(e.descriptor_dim),
-                            "use_conv_stn": bool(e.use_conv_stn)}
+                            "use_conv_stn": bool(e.use_conv_stn),
+                            "c5_kernel": int(e.get("c5_kernel", 3)),
+                            "stn_loc_convs": int(e.get("stn_loc_convs", 2))}
     if case.stage == "descriptor":
         kw = peer_contrastive_kwargs(config)
         return {**args, "stride": DescriptorEncoder.stride, "margin": float(kw["margin"]),

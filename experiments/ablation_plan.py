@@ -6,35 +6,59 @@ from pathlib import Path
 import numpy as np
 
 from mvkp_jax import atomic, evaluation, plots
-from mvkp_jax.bootstrap import (format_differences_table, paired_difference, seeded_difference,
-                                seeded_interval)
+from mvkp_jax.bootstrap import (format_differences_table, paired_difference,
+                                seeded_curve_difference, seeded_difference, seeded_interval)
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
 
 ABLATIONS = ("views", "query_branch", "regime", "baseline", "labels")
 
 
-def variants(ablation: str, views=(1, 2, 3, 4, 5, 6, 7), labels=(250, 1000, 5000)
-             ) -> list[tuple[str, dict, bool]]:
+FINETUNED = "fine-tuned"  # the name tag of a variant whose stage 2 also trains the encoder
+
+
+def variants(ablation: str, views=(1, 2, 3, 4, 5, 6, 7), labels=(250, 1000, 5000), *,
+             finetuned_row: bool = False) -> list[tuple[str, dict, bool]]:
     """(name, config overrides, shares stage 1 with the first variant) for an ablation.
 
     ``labels``: the method (sharing one stage 1, trained on every training image's
     keypoints) and the baseline, each trained on the first n pose-labelled images.
+    ``finetuned_row`` (views and labels): also the method with the encoder fine-tuned in
+    stage 2 (``pose.finetune_encoder``; the paper freezes it), on the same stage 1, named
+    "m=3 fine-tuned" or "method fine-tuned n=1000".
     """
     if ablation not in ABLATIONS:
         raise ValueError(f"unknown ablation {ablation!r}; valid: {ABLATIONS}")
+    if finetuned_row and ablation not in ("views", "labels"):
+        raise ValueError(f"finetuned_row applies to the views and labels ablations, "
+                         f"not {ablation!r}")
+    tuned = {"pose.finetune_encoder": True}
     if ablation == "labels":
-        return [row for n in labels for row in (
-            (f"method n={int(n)}", {"method": "method", "data.num_pose_labels": int(n)}, True),
-            (f"baseline n={int(n)}", {"method": "baseline", "data.num_pose_labels": int(n)},
-             False))]
+        rows = []
+        for n in labels:
+            counts = {"data.num_pose_labels": int(n)}
+            rows.append((f"method n={int(n)}", {"method": "method", **counts}, True))
+            if finetuned_row:
+                rows.append((f"method {FINETUNED} n={int(n)}",
+                             {"method": "method", **counts, **tuned}, True))
+            rows.append((f"baseline n={int(n)}", {"method": "baseline", **counts}, False))
+        return rows
     if ablation == "views":
-        return [(f"m={m}", {"model.num_views": int(m)}, True) for m in views]
+        rows = [(f"m={m}", {"model.num_views": int(m)}, True) for m in views]
+        if finetuned_row:
+            rows += [(f"m={m} {FINETUNED}", {"model.num_views": int(m), **tuned}, True)
+                     for m in views]
+        return rows
     if ablation == "query_branch":
         return [("with L(I2)", {"model.pose.use_query_branch": True}, True),
                 ("without L(I2)", {"model.pose.use_query_branch": False}, True)]
     if ablation == "regime":
         return [("N", {"data.regime": "N"}, False), ("D", {"data.regime": "D"}, False)]
     return [("method", {"method": "method"}, False), ("baseline", {"method": "baseline"}, False)]
+
+
+def swept_value(name: str) -> int:
+    """The m or n of a views or labels variant name ("m=3", "method fine-tuned n=1000")."""
+    return int(name.split("=")[1].split()[0])
 
 
 def run_directory(name: str, seed: int | None = None) -> str:
@@ -45,10 +69,15 @@ def run_directory(name: str, seed: int | None = None) -> str:
 
 def comparisons(ablation: str, names: list[str]) -> list[tuple[str, str]]:
     """(variant, reference) pairs an ablation's claims rest on: every variant against the
-    first, except ``labels``, where each baseline is compared with the method at its n."""
+    first, except ``labels``, where each baseline is compared with each method variant at its
+    n, and fine-tuned views rows, compared with the first fine-tuned row (the views effect
+    with the encoder trained)."""
     if ablation == "labels":
-        return [(n, n.replace("baseline", "method")) for n in names if n.startswith("baseline")]
-    return [(n, names[0]) for n in names[1:]]
+        return [(b, m) for b in names if b.startswith("baseline")
+                for m in names if m.startswith("method") and swept_value(m) == swept_value(b)]
+    tuned = [n for n in names if n.endswith(FINETUNED)]
+    return ([(n, names[0]) for n in names[1:] if n not in tuned]
+            + [(n, tuned[0]) for n in tuned[1:]])
 
 
 def apply_overrides(config, overrides: dict):
@@ -83,16 +112,11 @@ def write_summary(root: Path, ablation: str, config, results: dict, workdirs: di
                                          f"config {config.name})\n\n{table}\n")
     atomic.write_json(root / "results.json",
                       {"metrics": results, f"minus {names[0]}": differences}, indent=2)
-    if ablation == "views":
-        xs = [int(n.split("=")[1]) for n in names]
-        ci = [results[n].get("ci95", {}) for n in names]  # 95% bootstrap intervals
-        plots.plot_metric_vs(xs, {"MedErr (deg)": [results[n]["med_err"] for n in names],
-                                  "Acc_pi/6": [results[n]["acc_pi_6"] for n in names]},
-                             root / "views.png", xlabel="m (template views)",
-                             title=f"{config.category}: accuracy vs number of views "
-                                   "(95% bootstrap intervals)",
-                             intervals={"MedErr (deg)": [c.get("med_err") for c in ci],
-                                        "Acc_pi/6": [c.get("acc_pi_6") for c in ci]})
+    if ablation in ("views", "labels"):
+        ci = {n: results[n].get("ci95", {}) for n in names}  # 95% bootstrap intervals
+        _plot_sweep(root, ablation, config, names,
+                    value=lambda n, m: results[n][m], bounds=lambda n, m: ci[n].get(m),
+                    about="95% bootstrap intervals")
     plots.plot_acc_curves({n: results[n]["acc_curve"] for n in names},
                           root / "acc_theta.png", title=f"{ablation} ablation")
     return table
@@ -131,13 +155,12 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
              f"seeds {seeds}, {errors[names[0]].shape[1]} test images)", "",
              "Mean over seeds [95% two-level bootstrap interval: seeds and images] "
              "(seed-to-seed standard deviation):", "",
-             "| variant | MedErr (deg) | Acc_pi/6 | Acc_pi/8 (mean) | Acc_pi/12 (mean) |",
+             "| variant | MedErr (deg) | Acc_pi/6 | Acc_pi/8 | Acc_pi/12 |",
              "|---|---:|---:|---:|---:|"]
     for n in names:
         v = per_variant[n]
         lines.append(f"| {n} | {_fmt(v['med_err'], 2)} | {_fmt(v['acc_pi_6'], 3)} | "
-                     f"{np.mean(accs[n]['acc_pi_8']):.3f} | "
-                     f"{np.mean(accs[n]['acc_pi_12']):.3f} |")
+                     f"{_fmt(v['acc_pi_8'], 3)} | {_fmt(v['acc_pi_12'], 3)} |")
     if differences:
         lines += ["", "Paired differences, mean over seeds [95% two-level interval] "
                   "(sd of the per-seed differences), and each seed's own difference:", "",
@@ -146,34 +169,62 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
         lines += [f"| {k} | {_fmt(d['med_err'], 2)} | {_fmt(d['acc_pi_6'], 3)} | "
                   f"{_per_seed(d['med_err'], 2)} | {_per_seed(d['acc_pi_6'], 3)} |"
                   for k, d in differences.items()]
+        lines += ["", "Precision (the paper's Acc_pi/8 and Acc_pi/12 table), the same paired "
+                  "differences; `acc_theta_differences.png` draws them along the whole curve:",
+                  "", "| comparison | Acc_pi/8 | Acc_pi/12 | per seed: Acc_pi/8 "
+                  "| per seed: Acc_pi/12 |", "|---|---:|---:|---:|---:|"]
+        lines += [f"| {k} | {_fmt(d['acc_pi_8'], 3)} | {_fmt(d['acc_pi_12'], 3)} | "
+                  f"{_per_seed(d['acc_pi_8'], 3)} | {_per_seed(d['acc_pi_12'], 3)} |"
+                  for k, d in differences.items()]
+    curve_differences = {f"{a} minus {b}": seeded_curve_difference(errors[a], errors[b])
+                         for a, b in comparisons(ablation, names)}
     table = "\n".join(lines)
     atomic.write_text(root / "table.md", table + "\n")
     atomic.write_json(root / "results.json",
                       {"seeds": seeds, "variants": per_variant, "accuracies_per_seed": accs,
-                       "differences": differences,
+                       "differences": differences, "curve_differences": curve_differences,
                        "workdirs": {n: [str(w) for w in ws] for n, ws in workdirs.items()}},
                       indent=2)
     curves = {n: viewpoint_metrics(errors[n].ravel())["acc_curve"] for n in names}
     plots.plot_acc_curves(curves, root / "acc_theta.png",
                           title=f"{ablation} ablation (all seeds pooled)")
-    if ablation == "views":
-        xs = [int(n.split("=")[1]) for n in names]
-        plots.plot_metric_vs(
-            xs, {"MedErr (deg)": [per_variant[n]["med_err"]["value"] for n in names],
-                 "Acc_pi/6": [per_variant[n]["acc_pi_6"]["value"] for n in names]},
-            root / "views.png", xlabel="m (template views)",
-            title=f"{config.category}: accuracy vs number of views (mean of {len(seeds)} "
-                  "seeds, 95% two-level intervals)",
-            intervals={k: [(per_variant[n][m]["low"], per_variant[n][m]["high"])
-                           for n in names]
-                       for k, m in (("MedErr (deg)", "med_err"), ("Acc_pi/6", "acc_pi_6"))})
-    if ablation == "labels":
-        counts = sorted({int(n.split("=")[1]) for n in names})
-        series = {f"{kind} {label}": [per_variant[f"{kind} n={c}"][m]["value"] for c in counts]
-                  for kind in ("method", "baseline")
-                  for label, m in (("MedErr (deg)", "med_err"), ("Acc_pi/6", "acc_pi_6"))}
-        plots.plot_metric_vs(counts, series, root / "labels.png",
-                             xlabel="pose-labelled training images",
-                             title=f"{config.category}: method vs baseline by pose labels "
-                                   f"(mean of {len(seeds)} seeds)")
+    if curve_differences:
+        plots.plot_curve_differences(
+            curve_differences, root / "acc_theta_differences.png",
+            title=f"{ablation}: Acc_theta differences (mean of {len(seeds)} seeds, 95% "
+                  "two-level bands)")
+    if ablation in ("views", "labels"):
+        _plot_sweep(root, ablation, config, names,
+                    value=lambda n, m: per_variant[n][m]["value"],
+                    bounds=lambda n, m: (per_variant[n][m]["low"], per_variant[n][m]["high"]),
+                    about=f"mean of {len(seeds)} seeds, 95% two-level intervals")
     return table
+
+
+def _plot_sweep(root: Path, ablation: str, config, names: list[str], *, value, bounds,
+                about: str) -> Path:
+    """``views.png`` (MedErr and Acc_pi/6 against m) or ``labels.png`` (against n), one line
+    per kind of variant (frozen / fine-tuned; method / method fine-tuned / baseline), each
+    point with its interval; ``value(name, metric)`` and ``bounds(name, metric)`` read them."""
+    def kind(name: str) -> str:
+        if ablation == "views":
+            return FINETUNED if name.endswith(FINETUNED) else "frozen encoder"
+        return name.rsplit(" n=", 1)[0]
+
+    xs = sorted({swept_value(n) for n in names})
+    kinds = list(dict.fromkeys(kind(n) for n in names))
+    by_point = {(kind(n), swept_value(n)): n for n in names}
+    panels, intervals = {}, {}
+    for label, metric in (("MedErr (deg)", "med_err"), ("Acc_pi/6", "acc_pi_6")):
+        panels[label], intervals[label] = {}, {}
+        for k in kinds:
+            points = [by_point.get((k, x)) for x in xs]
+            panels[label][k] = [np.nan if n is None else value(n, metric) for n in points]
+            intervals[label][k] = [None if n is None else bounds(n, metric) for n in points]
+    if ablation == "views":
+        path, xlabel, what = root / "views.png", "m (template views)", "number of views"
+    else:
+        path, xlabel, what = root / "labels.png", "pose-labelled training images", "pose labels"
+    return plots.plot_lines_vs(xs, panels, path, xlabel=xlabel, intervals=intervals,
+                               title=f"{config.category}: accuracy vs {what} ({about})")
+

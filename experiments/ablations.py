@@ -12,11 +12,15 @@ a plot in ``<workdir>/<ablation>/``:
 
 All runs of an ablation share one generated data set; runs whose stage 1 is identical reuse
 the first run's trained descriptor network (its checkpoint is copied, so stage 1 is skipped).
+``--finetuned_row`` (views, labels) adds the method with the encoder fine-tuned in stage 2.
+A run that already finished with the same config (its report written) is read back, not
+trained or scored again, so an interrupted ablation, or one given an extra row, resumes.
 Every variant is compared with the first on the same test images: the table gives the
 differences with 95% paired-bootstrap intervals, so that noise is not read as an effect.
 User errors end as one line and exit status 2 (``--verbose``: with the traceback).
 """
 
+import json
 from pathlib import Path
 
 from absl import app, flags
@@ -38,6 +42,9 @@ _SEEDS = flags.DEFINE_list(
     "seeds", ["0"], "Training seeds of every variant. Variants that share stage 1 share it "
     "across seeds too (trained once, with the first seed), so their seeds vary stage 2 only; "
     "with several seeds the summary gives means, seed spreads and two-level intervals.")
+_FINETUNED_ROW = flags.DEFINE_bool(
+    "finetuned_row", False, "views and labels: also run the method with the encoder "
+    "fine-tuned in stage 2 (pose.finetune_encoder=True) on the same stage 1.")
 flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
@@ -57,7 +64,10 @@ def main(argv):
     data_root = root / "data" / base.category
     if not base.data.root and base.data.source == "synthetic":
         base.data.root = str(data_root)
-    plan = variants(_ABLATION.value, _VIEWS.value, labels=_LABELS.value)
+    if _FINETUNED_ROW.value and _ABLATION.value not in ("views", "labels"):
+        raise app.UsageError("--finetuned_row applies to --ablation=views or labels only")
+    plan = variants(_ABLATION.value, _VIEWS.value, labels=_LABELS.value,
+                    finetuned_row=_FINETUNED_ROW.value)
     if _ABLATION.value == "labels":
         _check_label_counts(base, root, plan, seeds, [int(n) for n in _LABELS.value])
     results, workdirs, first = {}, {}, None
@@ -67,7 +77,11 @@ def main(argv):
             if shares_stage1 and first is not None and not wd.checkpoints_dir(workdir).exists():
                 wd.copy_stage(first, workdir, "descriptor")
             config = apply_overrides(base, {**overrides, "seed": seed})
-            report = pipeline.train_and_evaluate(config, workdir)
+            report = _finished_report(config, workdir)
+            if report is None:
+                report = pipeline.train_and_evaluate(config, workdir)
+            else:
+                print(f"{name}, seed {seed}: finished before, read from {workdir}")
             results.setdefault(name, []).append(report["per_class"][base.category])
             workdirs.setdefault(name, []).append(workdir)
             first = first or workdir
@@ -79,6 +93,18 @@ def main(argv):
         table = write_seeded_summary(root, _ABLATION.value, base, workdirs, seeds)
     print(table)
     print(f"written: {root / 'table.md'}")
+
+
+def _finished_report(config, workdir: Path) -> dict | None:
+    """The evaluation report of a run that finished in ``workdir`` with exactly ``config``
+    (its stored config.json equal, its report and test predictions written); else None."""
+    report_file = wd.report_dir(workdir) / "report.json"
+    if not (report_file.exists() and wd.predictions_path(workdir).exists()):
+        return None
+    stored = wd.read_stored_config(workdir)
+    if stored != json.loads(config.to_json_best_effort(sort_keys=True)):
+        return None
+    return json.loads(report_file.read_text())
 
 
 def _check_label_counts(base, root: Path, plan, seeds: list[int], labels: list[int]) -> None:

@@ -1,8 +1,8 @@
 """Bootstrap intervals for viewpoint metrics, so that scores on a few hundred test images are
 read together with their sampling noise.
 
-``metric_intervals(errors)`` gives percentile-bootstrap intervals of MedErr and Acc_pi/6 on
-one test set. ``paired_difference(errors_a, errors_b)`` gives the difference between two
+``metric_intervals(errors)`` gives percentile-bootstrap intervals of MedErr and Acc_pi/6,
+pi/8 and pi/12 on one test set. ``paired_difference(errors_a, errors_b)`` gives the difference between two
 models scored on the SAME images, resampling images jointly (paired): far tighter than
 comparing two separate intervals, and what an ablation table should show.
 
@@ -26,12 +26,15 @@ def _median_error(errors: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.median(errors, axis=axis)
 
 
-def _acc_pi_6(errors: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(errors < ACC_THRESHOLDS_DEG["acc_pi_6"], axis=axis)
+def _accuracy_below(threshold_deg: float):
+    def accuracy(errors: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.mean(errors < threshold_deg, axis=axis)
+    return accuracy
 
 
 # The statistics bootstrapped, by the key ``metrics.viewpoint_metrics`` gives them.
-STATISTICS = {"med_err": _median_error, "acc_pi_6": _acc_pi_6}
+STATISTICS = {"med_err": _median_error,
+              **{key: _accuracy_below(t) for key, t in ACC_THRESHOLDS_DEG.items()}}
 
 
 def _errors(name: str, value: ArrayLike) -> np.ndarray:
@@ -54,7 +57,8 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic, *, paired: bool, level: 
 
 def metric_intervals(errors_deg: ArrayLike, *, level: float = 0.95, num_resamples: int = 2000,
                      seed: int = 0) -> dict[str, tuple[float, float]]:
-    """``{"med_err": (low, high), "acc_pi_6": (low, high)}`` for (B,) errors in degrees."""
+    """``{"med_err": (low, high), "acc_pi_6": (low, high), "acc_pi_8": ..., "acc_pi_12": ...}``
+    for (B,) errors in degrees."""
     err = _errors("errors_deg", errors_deg)
     return {key: _bootstrap((err,), statistic, paired=False, level=level,
                             num_resamples=num_resamples, seed=seed)
@@ -69,8 +73,9 @@ def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
       errors_a, errors_b: (B,) errors in degrees of two models on the same B images, in the
         same order.
     Returns:
-      ``{"med_err": {"difference", "low", "high"}, "acc_pi_6": {...}}``; an interval that
-      excludes 0 means the difference is unlikely to be test-set noise.
+      ``{"med_err": {"difference", "low", "high"}, "acc_pi_6": {...}, "acc_pi_8": ...,
+      "acc_pi_12": ...}``; an interval that excludes 0 means the difference is unlikely to be
+      test-set noise.
     """
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
     if a.shape != b.shape:
@@ -96,15 +101,16 @@ def _seeded_arrays(*arrays: ArrayLike) -> list[np.ndarray]:
 
 
 def _two_level(value, shape: tuple[int, int], *, level: float, num_resamples: int,
-               seed: int) -> tuple[float, float]:
-    """Percentile interval of ``value(rows, cols)`` (the mean over the drawn seeds of a
-    per-seed statistic) when seeds and, independently, one shared set of images are resampled."""
+               seed: int):
+    """Percentile interval (low, high) of ``value(rows, cols)`` (the mean over the drawn seeds
+    of a per-seed statistic, a scalar or an array) when seeds and, independently, one shared
+    set of images are resampled; rows (S, 1) and cols (1, B) index the (S, B) errors."""
     s_count, n = shape
     rng = np.random.default_rng(seed)
     draws = np.array([value(rng.integers(0, s_count, s_count)[:, None],
                             rng.integers(0, n, n)[None, :]) for _ in range(num_resamples)])
     tail = (1.0 - level) / 2.0
-    return float(np.quantile(draws, tail)), float(np.quantile(draws, 1.0 - tail))
+    return np.quantile(draws, tail, axis=0), np.quantile(draws, 1.0 - tail, axis=0)
 
 
 def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: int = 2000,
@@ -114,9 +120,10 @@ def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: in
     Args:
       errors: (S, B) errors in degrees; row s is the run with seed s on the same B images.
     Returns:
-      ``{"med_err": {...}, "acc_pi_6": {...}}``, each {"value" (mean over seeds), "low",
-      "high", "per_seed": [S floats], "seed_sd" (ddof 1; 0 with one seed)}. The interval
-      resamples seeds with replacement and, independently, the test images.
+      ``{"med_err": {...}, "acc_pi_6": {...}, "acc_pi_8": ..., "acc_pi_12": ...}``, each
+      {"value" (mean over seeds), "low", "high", "per_seed": [S floats], "seed_sd" (ddof 1;
+      0 with one seed)}. The interval resamples seeds with replacement and, independently,
+      the test images.
     """
     (e,) = _seeded_arrays(errors)
     out = {}
@@ -124,7 +131,7 @@ def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: in
         per_seed = statistic(e, axis=-1)
         low, high = _two_level(lambda r, c, f=statistic: np.mean(f(e[r, c], axis=-1)),
                                e.shape, level=level, num_resamples=num_resamples, seed=seed)
-        out[key] = _over_seeds("value", per_seed, low, high)
+        out[key] = _over_seeds("value", per_seed, float(low), float(high))
     return out
 
 
@@ -141,9 +148,9 @@ def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
       errors_a, errors_b: (S, B) errors in degrees: row s is the run with seed s, column i
         the same test image in every row and in both arrays.
     Returns:
-      ``{"med_err": {...}, "acc_pi_6": {...}}``, each {"difference", "low", "high",
-      "per_seed": [S floats], "seed_sd": float} (seed_sd: the spread of the per-seed
-      differences, ddof 1; 0 with one seed).
+      ``{"med_err": {...}, "acc_pi_6": {...}, "acc_pi_8": ..., "acc_pi_12": ...}``, each
+      {"difference", "low", "high", "per_seed": [S floats], "seed_sd": float} (seed_sd: the
+      spread of the per-seed differences, ddof 1; 0 with one seed).
     """
     a, b = _seeded_arrays(errors_a, errors_b)
     out = {}
@@ -153,8 +160,51 @@ def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
         per_seed = statistic(a, axis=-1) - statistic(b, axis=-1)
         low, high = _two_level(diff, a.shape, level=level, num_resamples=num_resamples,
                                seed=seed)
-        out[key] = _over_seeds("difference", per_seed, low, high)
+        out[key] = _over_seeds("difference", per_seed, float(low), float(high))
     return out
+
+
+def seeded_curve_difference(errors_a: ArrayLike, errors_b: ArrayLike,
+                            thresholds_deg: ArrayLike | None = None, *, level: float = 0.95,
+                            num_resamples: int = 2000, seed: int = 0) -> dict[str, list]:
+    """Acc_theta of A minus Acc_theta of B along the whole curve, over several seeds.
+
+    The precision comparison of the paper's Acc-theta figure: at each theta the mean over
+    seeds of the paired difference in the fraction of errors strictly below theta, with the
+    same two-level bootstrap as ``seeded_difference`` (pointwise intervals; every theta uses
+    the same resamples).
+
+    Args:
+      errors_a, errors_b: (S, B) errors in degrees, as in ``seeded_difference``.
+      thresholds_deg: (T,) increasing thresholds in degrees; default 0, 1, ..., 180.
+    Returns:
+      ``{"theta_deg", "difference", "low", "high"}``: lists of T floats, and ``"per_seed"``:
+      S lists of T floats.
+    """
+    a, b = _seeded_arrays(errors_a, errors_b)
+    theta = (np.arange(181, dtype=np.float64) if thresholds_deg is None
+             else np.asarray(thresholds_deg, np.float64).ravel())
+    if theta.size == 0 or not np.all(np.isfinite(theta)) or np.any(np.diff(theta) <= 0):
+        raise ValueError("thresholds_deg must be a non-empty increasing list of finite degrees")
+    s_count, n = a.shape
+    bins = theta.size + 1
+    # err < theta[k] exactly when k >= searchsorted(theta, err, "right"), so the count below
+    # theta[k] is a cumulative sum of bin counts: one bincount per resample, not T compares.
+    offsets = np.arange(s_count)[:, None] * bins
+    index_a = np.searchsorted(theta, a, side="right")
+    index_b = np.searchsorted(theta, b, side="right")
+
+    def curves(rows, cols):  # (S, T) per-seed difference of the resampled images' curves
+        counts = [np.bincount((index[rows, cols] + offsets).ravel(),
+                              minlength=s_count * bins).reshape(s_count, bins)
+                  for index in (index_a, index_b)]
+        return np.cumsum(counts[0] - counts[1], axis=1)[:, :-1] / cols.size
+
+    per_seed = curves(np.arange(s_count)[:, None], np.arange(n)[None, :])
+    low, high = _two_level(lambda r, c: curves(r, c).mean(axis=0), a.shape, level=level,
+                           num_resamples=num_resamples, seed=seed)
+    return {"theta_deg": theta.tolist(), "difference": per_seed.mean(axis=0).tolist(),
+            "low": low.tolist(), "high": high.tolist(), "per_seed": per_seed.tolist()}
 
 
 def _over_seeds(name: str, per_seed: np.ndarray, low: float, high: float) -> dict[str, Any]:

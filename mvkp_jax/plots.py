@@ -70,15 +70,21 @@ def image_grid(images: Sequence[np.ndarray], path: str | Path, *,
     return _save(fig, path)
 
 
+def _mark_thresholds(ax) -> None:
+    """Grey vertical lines at the paper's three thresholds, labelled near the axis bottom."""
+    for deg, label in ((30, r"$\pi/6$"), (22.5, r"$\pi/8$"), (15, r"$\pi/12$")):
+        ax.axvline(deg, color="0.8", lw=0.8, zorder=0)
+        ax.text(deg + 1, 0.03, label, fontsize=7, rotation=90, ha="left", color="0.4",
+                transform=ax.get_xaxis_transform())
+
+
 def plot_acc_curves(curves: Mapping[str, Mapping[str, Sequence[float]]], path: str | Path,
                     *, title: str = "Accuracy vs threshold") -> Path:
     """Acc_theta curves: ``{name: {"theta_deg": [...], "acc": [...]}}``."""
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for name, curve in curves.items():
         ax.plot(curve["theta_deg"], curve["acc"], label=name)
-    for deg, label in ((30, r"$\pi/6$"), (22.5, r"$\pi/8$"), (15, r"$\pi/12$")):
-        ax.axvline(deg, color="0.8", lw=0.8, zorder=0)
-        ax.text(deg + 1, 0.03, label, fontsize=7, rotation=90, ha="left", color="0.4")
+    _mark_thresholds(ax)
     # To 180 degrees: front/back flips show as a late step near 180.
     ax.set(xlabel="threshold theta (degrees)", ylabel="Acc_theta", xlim=(0, 180), ylim=(0, 1),
            title=title)
@@ -97,21 +103,58 @@ def plot_metric_vs(xs: Sequence[float], series: Mapping[str, Sequence[float]],
     ``intervals`` maps a series name to one (low, high) per x (or None where unknown), drawn
     as error bars (e.g. 95% bootstrap intervals).
     """
-    fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 3.2), squeeze=False,
+    return plot_lines_vs(xs, {name: {name: ys} for name, ys in series.items()}, path,
+                         xlabel=xlabel, title=title,
+                         intervals={name: {name: b} for name, b in (intervals or {}).items()})
+
+
+def plot_lines_vs(xs: Sequence[float], panels: Mapping[str, Mapping[str, Sequence[float]]],
+                  path: str | Path, *, xlabel: str, title: str,
+                  intervals: Mapping[str, Mapping[str, Sequence[Sequence[float] | None]]]
+                  | None = None) -> Path:
+    """Several lines per axis against a swept value: ``panels[metric][line] = ys`` (e.g.
+    method and baseline MedErr against the number of pose labels), one axis per metric,
+    with a legend where an axis has more than one line.
+
+    ``intervals[metric][line]`` gives one (low, high) per x (or None), drawn as error bars.
+    """
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2), squeeze=False,
                              layout="constrained")  # no axis label runs into its neighbour
-    for ax, (name, ys) in zip(axes.flat, series.items()):
-        ys = np.asarray(ys, np.float64)
-        bounds = (intervals or {}).get(name)
-        if bounds is not None:
-            lo = np.array([y if b is None else b[0] for y, b in zip(ys, bounds)], np.float64)
-            hi = np.array([y if b is None else b[1] for y, b in zip(ys, bounds)], np.float64)
-            ax.errorbar(xs, ys, yerr=[ys - lo, hi - ys], fmt="o-", capsize=3)
-        else:
-            ax.plot(xs, ys, "o-")
-        ax.set(xlabel=xlabel, ylabel=name, title=name)
+    for ax, (metric, lines) in zip(axes.flat, panels.items()):
+        for line, ys in lines.items():
+            ys = np.asarray(ys, np.float64)
+            bounds = (intervals or {}).get(metric, {}).get(line)
+            if bounds is not None:
+                lo = np.array([y if b is None else b[0] for y, b in zip(ys, bounds)], np.float64)
+                hi = np.array([y if b is None else b[1] for y, b in zip(ys, bounds)], np.float64)
+                ax.errorbar(xs, ys, yerr=[ys - lo, hi - ys], fmt="o-", capsize=3, label=line)
+            else:
+                ax.plot(xs, ys, "o-", label=line)
+        ax.set(xlabel=xlabel, ylabel=metric, title=metric)
         ax.set_xticks(list(xs))
         ax.grid(alpha=0.3)
+        if len(lines) > 1:
+            ax.legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_curve_differences(differences: Mapping[str, Mapping[str, Sequence[float]]],
+                           path: str | Path, *, title: str) -> Path:
+    """Acc_theta of one model minus another along the curve, each with its interval band:
+    ``{name: {"theta_deg", "difference", "low", "high"}}`` (``seeded_curve_difference``)."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), layout="constrained")
+    for name, d in differences.items():
+        (line,) = ax.plot(d["theta_deg"], d["difference"], label=name)
+        ax.fill_between(d["theta_deg"], d["low"], d["high"], color=line.get_color(), alpha=0.2,
+                        linewidth=0)
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    _mark_thresholds(ax)
+    ax.set(xlabel="threshold theta (degrees)", ylabel="difference in Acc_theta", xlim=(0, 180),
+           title=title)
+    ax.set_xticks(range(0, 181, 30))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     return _save(fig, path)
 
 

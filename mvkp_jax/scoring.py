@@ -78,7 +78,8 @@ def evaluate(predict_fn: PredictFn, arrays: Mapping[str, np.ndarray], *,
       predict_fn: images (B, H, W, 3) -> {"angles": (B, 3) degrees, and any per-image
         extras, e.g. "confidence" (B,)}.
       arrays: the split as one batch: "image" (B, H, W, 3) and true "angles" (B, 3).
-      intervals: add ``metrics["ci95"]``, 95% bootstrap intervals of MedErr and Acc_pi/6.
+      intervals: add ``metrics["ci95"]``, 95% bootstrap intervals of MedErr and Acc_pi/6, pi/8
+        and pi/12.
     Returns:
       (predictions, metrics): predictions {"predicted", "true" (B, 3), "error_deg" (B,),
       and the extras}; metrics ``viewpoint_metrics`` of the geodesic errors.

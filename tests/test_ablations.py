@@ -70,6 +70,61 @@ def test_labels_ablation_compares_each_baseline_with_the_method_at_its_n():
     assert ablations.run_directory("m=3", 2) == "m3_seed2"
 
 
+def test_finetuned_rows_share_stage_1_and_are_compared_within_their_kind():
+    views = ablations.variants("views", (1, 3), finetuned_row=True)
+    names = [n for n, _, _ in views]
+    assert names == ["m=1", "m=3", "m=1 fine-tuned", "m=3 fine-tuned"]
+    assert all(shares for _, _, shares in views)
+    assert [o.get("pose.finetune_encoder", False) for _, o, _ in views] == [False, False,
+                                                                            True, True]
+    assert ablations.comparisons("views", names) == [("m=3", "m=1"),
+                                                     ("m=3 fine-tuned", "m=1 fine-tuned")]
+    labels = ablations.variants("labels", labels=(250,), finetuned_row=True)
+    names = [n for n, _, _ in labels]
+    assert names == ["method n=250", "method fine-tuned n=250", "baseline n=250"]
+    assert labels[1][1] == {"method": "method", "data.num_pose_labels": 250,
+                            "pose.finetune_encoder": True}
+    assert ablations.comparisons("labels", names) == [
+        ("baseline n=250", "method n=250"), ("baseline n=250", "method fine-tuned n=250")]
+    assert ablations.swept_value("method fine-tuned n=1000") == 1000
+    assert ablations.run_directory("method fine-tuned n=5000", 1) == \
+        "method_fine-tuned_n5000_seed1"
+    with pytest.raises(ValueError, match="finetuned_row"):
+        ablations.variants("regime", finetuned_row=True)
+
+
+def test_seeded_labels_summary_has_the_precision_table_and_curve_differences(
+        tmp_path, monkeypatch):
+    from mvkp_jax import plots
+    drawn = {}
+    monkeypatch.setattr(plots, "plot_lines_vs",
+                        lambda xs, panels, path, **kw: drawn.update(xs=xs, panels=panels))
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0, 120, (2, 400))
+    scales = {"method n=100": 1.0, "method fine-tuned n=100": 0.8, "baseline n=100": 0.5}
+    workdirs = {}
+    for name, scale in scales.items():
+        workdirs[name] = []
+        for s in range(2):
+            w = tmp_path / ablations.run_directory(name, s)
+            _fake_run(w, base[s] * scale)
+            workdirs[name].append(w)
+    table = ablations.write_seeded_summary(tmp_path, "labels", quick.get_config(), workdirs,
+                                           [0, 1])
+    saved = json.loads((tmp_path / "results.json").read_text())
+    key = "baseline n=100 minus method n=100"
+    d = saved["differences"][key]["acc_pi_12"]
+    expected = np.mean([np.mean(0.5 * b < 15) - np.mean(b < 15) for b in base])
+    assert d["difference"] == pytest.approx(expected) and d["low"] > 0
+    curve = saved["curve_differences"][key]
+    assert curve["difference"][15] == pytest.approx(expected)   # theta = 15 on the curve
+    assert "Precision" in table and f"| {key} |" in table
+    assert "| baseline n=100 minus method fine-tuned n=100 |" in table
+    assert (tmp_path / "acc_theta_differences.png").stat().st_size > 1000
+    assert drawn["xs"] == [100]
+    assert list(drawn["panels"]["Acc_pi/6"]) == ["method", "method fine-tuned", "baseline"]
+
+
 def test_seeded_summary_gives_means_spreads_and_paired_intervals(tmp_path):
     rng = np.random.default_rng(0)
     base = rng.uniform(0, 90, (3, 300))
@@ -145,6 +200,60 @@ def test_multi_seed_runner_shares_stage_1_and_writes_the_seeded_table(tmp_path):
     assert len(per_seed) == 3 and len(set(per_seed)) == 3     # each seed its own run
     assert saved["differences"]["m=2 minus m=1"]["med_err"]["high"] < 0
     assert (out / "views.png").stat().st_size > 1000
+
+
+_COUNTING_RUNNER = """
+import json
+from pathlib import Path
+import numpy as np
+from mvkp_jax import pipeline
+from mvkp_jax import workdir as wd
+from mvkp_jax.metrics import viewpoint_metrics
+
+def fake(config, workdir):  # a finished run: config, predictions, report; counts its calls
+    workdir = Path(workdir)
+    with open(workdir.parent.parent / "calls.txt", "a") as f:
+        f.write(workdir.name + "\\n")
+    wd.stage_dir(workdir, "descriptor").mkdir(parents=True, exist_ok=True)
+    wd.save_config(config, workdir)
+    err = np.random.default_rng([config.seed, config.model.num_views]).uniform(0, 90, 64)
+    z = np.zeros((64, 3))
+    wd.save_predictions(workdir, "test", predicted=z, true=z, error_deg=err,
+                        confidence=np.ones(64))
+    report = {"per_class": {config.category: viewpoint_metrics(err)}}
+    wd.write_report(workdir, report, "")
+    return report
+
+pipeline.train_and_evaluate = fake
+from experiments import ablations, cli
+cli.run(ablations.main)
+"""
+
+
+def test_rerun_reads_back_finished_runs_and_trains_only_the_new_ones(tmp_path):
+    import subprocess
+
+    def run(*extra):
+        cmd = [sys.executable, "-c", _COUNTING_RUNNER, "--ablation=views", "--seeds=0,1",
+               "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}", *extra]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc.stdout
+
+    run("--views=1,2")
+    first = (tmp_path / "calls.txt").read_text().split()
+    assert sorted(first) == ["m1_seed0", "m1_seed1", "m2_seed0", "m2_seed1"]
+    out = run("--views=1,2", "--finetuned_row")
+    calls = (tmp_path / "calls.txt").read_text().split()[len(first):]
+    assert sorted(calls) == ["m1_fine-tuned_seed0", "m1_fine-tuned_seed1",
+                             "m2_fine-tuned_seed0", "m2_fine-tuned_seed1"]
+    assert out.count("finished before") == 4
+    table = (tmp_path / "views" / "table.md").read_text()
+    assert "| m=2 fine-tuned minus m=1 fine-tuned |" in table
+    # A changed config is not a finished run of it: everything trains again.
+    run("--views=1", "--config.pose.steps=7")
+    assert (tmp_path / "calls.txt").read_text().split()[len(first) + 4:] == [
+        "m1_seed0", "m1_seed1"]
 
 
 def test_labels_beyond_the_training_images_fail_before_training(tmp_path):

@@ -22,7 +22,7 @@ def tiny(name: str, **overrides) -> bench.Case:
 
 
 @needs_torch
-@pytest.mark.parametrize("name", ["descriptor_cpu", "pose_cpu"])
+@pytest.mark.parametrize("name", ["descriptor_cpu", "descriptor_paper", "pose_cpu"])
 def test_torch_peer_has_the_jax_architecture(name):
     case = tiny(name)
     config = bench.case_config(case)

@@ -81,3 +81,39 @@ def test_seeded_interval_mean_over_seeds_and_its_interval_contain_the_truth():
     assert m["med_err"]["low"] < 90.0 < m["med_err"]["high"]
     assert m["acc_pi_6"]["low"] < 1 / 6 < m["acc_pi_6"]["high"]
     assert m["acc_pi_6"]["high"] - m["acc_pi_6"]["low"] < 0.05
+
+
+def test_seeded_curve_difference_matches_direct_curves_and_the_scalar_interval():
+    from mvkp_jax.bootstrap import seeded_curve_difference, seeded_difference
+    from mvkp_jax.metrics import viewpoint_metrics
+    rng = np.random.default_rng(3)
+    b = rng.uniform(0, 180, (3, 500))
+    a = b * rng.uniform(0.5, 1.0, (3, 500))                 # A is never worse than B
+    d = seeded_curve_difference(a, b, num_resamples=300)
+    direct = np.mean([np.subtract(viewpoint_metrics(x)["acc_curve"]["acc"],
+                                  viewpoint_metrics(y)["acc_curve"]["acc"])
+                      for x, y in zip(a, b)], axis=0)
+    np.testing.assert_allclose(d["difference"], direct, atol=1e-12)
+    assert d["theta_deg"] == list(np.arange(181.0))
+    assert np.all(np.asarray(d["low"]) <= np.asarray(d["difference"]) + 1e-12)
+    assert np.all(np.asarray(d["difference"]) <= np.asarray(d["high"]) + 1e-12)
+    assert min(d["low"][1:180]) >= 0.0                         # no resample can favour B
+    # At theta = 30 the curve's interval is seeded_difference's Acc_pi/6 one: same draws.
+    at30 = seeded_curve_difference(a, b, [30.0], num_resamples=300)
+    scalar = seeded_difference(a, b, num_resamples=300)["acc_pi_6"]
+    assert at30["low"][0] == pytest.approx(scalar["low"])
+    assert at30["high"][0] == pytest.approx(scalar["high"])
+    np.testing.assert_allclose(np.ravel(at30["per_seed"]), scalar["per_seed"], atol=1e-12)
+    with pytest.raises(ValueError, match="increasing"):
+        seeded_curve_difference(a, b, [30.0, 15.0])
+
+
+def test_every_accuracy_of_the_paper_gets_an_interval():
+    from mvkp_jax.bootstrap import seeded_difference
+    from mvkp_jax.metrics import ACC_THRESHOLDS_DEG
+    rng = np.random.default_rng(4)
+    b = rng.uniform(0, 60, (2, 400))
+    d = seeded_difference(b, b + 100.0, num_resamples=200)     # B misses every threshold
+    for key, t in ACC_THRESHOLDS_DEG.items():
+        assert d[key]["difference"] == pytest.approx(np.mean(b < t)), key
+    assert set(metric_intervals(b[0], num_resamples=100)) == {"med_err", *ACC_THRESHOLDS_DEG}

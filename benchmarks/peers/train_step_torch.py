@@ -6,7 +6,7 @@ the conv spatial transformer as grid_sample + stride-k conv, the pose net's Ince
 in torch's NCHW layout.
 
 ARGS.json: ``mode`` ("describe" or "bench"), ``stage`` ("descriptor" or "pose"), the
-architecture (``width``, ``descriptor_dim``, ``use_conv_stn``; for "pose" also ``pose_width``,
+architecture (``width``, ``descriptor_dim``, ``use_conv_stn``, ``c5_kernel``, ``stn_loc_convs``; for "pose" also ``pose_width``,
 ``num_maps``, ``map_size``, ``bins`` and ``circular``, ``dropout``, ``temperature``,
 ``loss_kernels`` [[bandwidth, sigma, scale] x 3], ``loss_weights``, ``weight_decay``), the loss
 (``margin``, ``hard_fraction``, ``hard_min_cells``, ``stride``), ``learning_rate``, ``threads``,
@@ -54,12 +54,15 @@ class ConvBN(nn.Module):
 class ConvSTNBN(nn.Module):
     """Per-pixel affine (1x1 -> ReLU -> 1x1, identity init), resampled k x k patches, conv."""
 
-    def __init__(self, cin: int, cout: int, k: int, hidden: int = 32):
+    def __init__(self, cin: int, cout: int, k: int, hidden: int = 32, loc_convs: int = 2):
         super().__init__()
         self.k = k
-        self.loc = nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(), nn.Conv2d(hidden, 4, 1))
-        nn.init.zeros_(self.loc[2].weight)
-        self.loc[2].bias.data = torch.tensor([1.0, 0.0, 0.0, 1.0])
+        extra = [m for _ in range(loc_convs - 2) for m in (nn.Conv2d(hidden, hidden, 1),
+                                                           nn.ReLU())]
+        self.loc = nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(), *extra,
+                                 nn.Conv2d(hidden, 4, 1))
+        nn.init.zeros_(self.loc[-1].weight)
+        self.loc[-1].bias.data = torch.tensor([1.0, 0.0, 0.0, 1.0])
         self.conv = nn.Conv2d(cin, cout, k, stride=k, bias=False)
         self.bn = nn.BatchNorm2d(cout, eps=1e-3)
 
@@ -80,13 +83,14 @@ class ConvSTNBN(nn.Module):
 
 
 class Inception(nn.Module):
-    def __init__(self, cin, c1, c3r, c3, c5r, c5, pool_proj, stn: bool = False):
+    def __init__(self, cin, c1, c3r, c3, c5r, c5, pool_proj, stn: bool = False,
+                 c5_kernel: int = 3, loc_convs: int = 2):
         super().__init__()
-        spatial = ConvSTNBN if stn else ConvBN
+        spatial = (lambda i, o, k: ConvSTNBN(i, o, k, loc_convs=loc_convs)) if stn else ConvBN
         self.out_ch = c1 + c3 + c5 + pool_proj
         self.branch1 = ConvBN(cin, c1, 1)
         self.branch2 = nn.Sequential(ConvBN(cin, c3r, 1), spatial(c3r, c3, 3))
-        self.branch3 = nn.Sequential(ConvBN(cin, c5r, 1), spatial(c5r, c5, 3))
+        self.branch3 = nn.Sequential(ConvBN(cin, c5r, 1), spatial(c5r, c5, c5_kernel))
         self.branch4 = ConvBN(cin, pool_proj, 1)
 
     def forward(self, x):
@@ -98,7 +102,8 @@ class Inception(nn.Module):
 class Encoder(nn.Module):
     """Stride-4 GoogLeNet to inception_4a (conv STN in 4a), 1x1 head, L2 normalisation."""
 
-    def __init__(self, width: float, descriptor_dim: int, use_conv_stn: bool):
+    def __init__(self, width: float, descriptor_dim: int, use_conv_stn: bool,
+                 c5_kernel: int = 3, loc_convs: int = 2):
         super().__init__()
 
         def ch(c):
@@ -107,10 +112,12 @@ class Encoder(nn.Module):
         self.conv1 = ConvBN(3, ch(64), 7, 2, 3)
         self.conv2 = ConvBN(ch(64), ch(64), 1)
         self.conv3 = ConvBN(ch(64), ch(192), 3, 1, 1)
-        self.inception3a = Inception(ch(192), *map(ch, INCEPTION_3A))
-        self.inception3b = Inception(self.inception3a.out_ch, *map(ch, INCEPTION_3B))
+        self.inception3a = Inception(ch(192), *map(ch, INCEPTION_3A), c5_kernel=c5_kernel)
+        self.inception3b = Inception(self.inception3a.out_ch, *map(ch, INCEPTION_3B),
+                                     c5_kernel=c5_kernel)
         self.inception4a = Inception(self.inception3b.out_ch, *map(ch, INCEPTION_4A),
-                                     stn=use_conv_stn)
+                                     stn=use_conv_stn, c5_kernel=c5_kernel,
+                                     loc_convs=loc_convs)
         self.head = nn.Conv2d(self.inception4a.out_ch, descriptor_dim, 1)
 
     def forward(self, images):
@@ -226,7 +233,8 @@ def nchw(a: np.ndarray) -> torch.Tensor:
 
 def build(args: dict, data) -> tuple[dict, nn.Module, torch.optim.Optimizer, callable]:
     """(modules by name, trained module, optimiser, loss closure) of the stage."""
-    encoder = Encoder(args["width"], args["descriptor_dim"], args["use_conv_stn"])
+    encoder = Encoder(args["width"], args["descriptor_dim"], args["use_conv_stn"],
+                      args.get("c5_kernel", 3), args.get("stn_loc_convs", 2))
     if args["stage"] == "descriptor":
         image1, image2 = nchw(data["image1"]), nchw(data["image2"])
         pair = torch.from_numpy(data["pair"]).long()
