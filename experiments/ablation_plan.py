@@ -149,8 +149,8 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     per_run = {n: [viewpoint_metrics(e) for e in errors[n]] for n in names}
     accs = {n: {k: [float(m[k]) for m in per_run[n]] for k in ACC_THRESHOLDS_DEG}
             for n in names}
-    differences = {f"{a} minus {b}": seeded_difference(errors[a], errors[b])
-                   for a, b in comparisons(ablation, names)}
+    pairs = comparisons(ablation, names)
+    differences = {f"{a} minus {b}": seeded_difference(errors[a], errors[b]) for a, b in pairs}
     lines = [f"# Ablation: {ablation} ({config.category}, config {config.name}, "
              f"seeds {seeds}, {errors[names[0]].shape[1]} test images)", "",
              "Mean over seeds [95% two-level bootstrap interval: seeds and images] "
@@ -177,7 +177,7 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
                   f"{_per_seed(d['acc_pi_8'], 3)} | {_per_seed(d['acc_pi_12'], 3)} |"
                   for k, d in differences.items()]
     curve_differences = {f"{a} minus {b}": seeded_curve_difference(errors[a], errors[b])
-                         for a, b in comparisons(ablation, names)}
+                         for a, b in pairs}
     table = "\n".join(lines)
     atomic.write_text(root / "table.md", table + "\n")
     atomic.write_json(root / "results.json",

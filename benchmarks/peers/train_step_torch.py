@@ -6,9 +6,10 @@ the conv spatial transformer as grid_sample + stride-k conv, the pose net's Ince
 in torch's NCHW layout.
 
 ARGS.json: ``mode`` ("describe" or "bench"), ``stage`` ("descriptor" or "pose"), the
-architecture (``width``, ``descriptor_dim``, ``use_conv_stn``, ``c5_kernel``, ``stn_loc_convs``; for "pose" also ``pose_width``,
-``num_maps``, ``map_size``, ``bins`` and ``circular``, ``dropout``, ``temperature``,
-``loss_kernels`` [[bandwidth, sigma, scale] x 3], ``loss_weights``, ``weight_decay``), the loss
+architecture (``width``, ``descriptor_dim``, ``use_conv_stn``, ``c5_kernel``, ``stn_loc_convs``;
+for "pose" also ``pose_width``, ``num_maps``, ``map_size``, ``bins`` and ``circular``,
+``dropout``, ``temperature``, ``loss_kernels`` [[bandwidth, sigma, scale] x 3],
+``loss_weights``, ``weight_decay``), the loss
 (``margin``, ``hard_fraction``, ``hard_min_cells``, ``stride``), ``learning_rate``, ``threads``,
 ``warmup``, ``repeat``.
 
