@@ -80,6 +80,14 @@ def comparisons(ablation: str, names: list[str]) -> list[tuple[str, str]]:
             + [(n, tuned[0]) for n in tuned[1:]])
 
 
+def shared_data_overrides(base, root: Path) -> dict[str, str]:
+    """``{"data.root": <root>/data/<category>}`` when ``base`` generates its synthetic data
+    (so every variant of a comparison trains and is scored on one data set), else ``{}``."""
+    if not base.data.root and base.data.source == "synthetic":
+        return {"data.root": str(Path(root) / "data" / base.category)}
+    return {}
+
+
 def apply_overrides(config, overrides: dict):
     """A copy of ``config`` with dotted-path ``overrides`` set (unknown paths raise)."""
     config = config.copy_and_resolve_references()

@@ -26,8 +26,9 @@ from pathlib import Path
 from absl import app, flags
 
 from experiments import cli
-from experiments.ablation_plan import (ABLATIONS, apply_overrides, run_directory, variants,
-                                       write_seeded_summary, write_summary)
+from experiments.ablation_plan import (ABLATIONS, apply_overrides, run_directory,
+                                       shared_data_overrides, variants, write_seeded_summary,
+                                       write_summary)
 from mvkp_jax import pipeline, runtime
 from mvkp_jax import workdir as wd
 
@@ -61,9 +62,7 @@ def main(argv):
     runtime.quiet_library_logs()
     base = _CONFIG.value
     root = Path(_WORKDIR.value).resolve() / _ABLATION.value
-    data_root = root / "data" / base.category
-    if not base.data.root and base.data.source == "synthetic":
-        base.data.root = str(data_root)
+    base.update_from_flattened_dict(shared_data_overrides(base, root))
     if _FINETUNED_ROW.value and _ABLATION.value not in ("views", "labels"):
         raise app.UsageError("--finetuned_row applies to --ablation=views or labels only")
     plan = variants(_ABLATION.value, _VIEWS.value, labels=_LABELS.value,

@@ -25,7 +25,7 @@ from pathlib import Path
 from absl import app, flags
 
 from experiments import cli
-from experiments.ablation_plan import apply_overrides
+from experiments.ablation_plan import apply_overrides, shared_data_overrides
 from experiments.compare_plan import summarise
 from experiments.sweep_plan import DEFAULT_VARIANTS, equal_time_steps, parse_variants, steady_rate
 from mvkp_jax import atomic, pipeline, runtime
@@ -76,9 +76,7 @@ def main(argv):
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     root = Path(_WORKDIR.value).resolve()
-    shared = {}
-    if not base.data.root and base.data.source == "synthetic":
-        shared["data.root"] = str(root / "data" / base.category)
+    shared = shared_data_overrides(base, root)
     configs = {v.name: apply_overrides(base, {**shared, **v.overrides}) for v in variants}
 
     # Rates are keyed by the overrides: variants that differ only in @time share one probe.

@@ -22,7 +22,7 @@ from pathlib import Path
 from absl import app, flags
 
 from experiments import cli
-from experiments.ablation_plan import apply_overrides
+from experiments.ablation_plan import apply_overrides, shared_data_overrides
 from experiments.compare_plan import summarise, variant_name
 from mvkp_jax import losses, pipeline, runtime
 from mvkp_jax import workdir as wd
@@ -51,9 +51,7 @@ def main(argv):
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     root = Path(_WORKDIR.value).resolve()
-    overrides = {}
-    if not base.data.root and base.data.source == "synthetic":
-        overrides["data.root"] = str(root / "data" / base.category)
+    overrides = shared_data_overrides(base, root)
     results, per_image = {}, {}
     import numpy as np
     for sup in _SUPERVISION.value:
