@@ -14,7 +14,9 @@ times the ratio of the rates (``sweep_plan.equal_time_steps``). Probing every va
 run on the same machine keeps the ratios fair; the rates are written to ``rates.json`` and
 reused on a rerun, which resumes unfinished variants. Writes ``table.md``, ``results.json``
 and ``compare.png`` as ``experiments.compare_losses`` does, with each variant's steps,
-steps/s and parameter count in ``budget.md``.
+steps/s and parameter count in ``budget.md``. Variants that override the data (another
+``data.root`` or ``data.image_size``, e.g. a resolution sweep) are scored on other test images,
+so the table then carries no paired differences.
 """
 
 from __future__ import annotations
@@ -115,10 +117,13 @@ def main(argv):
                      f"{b['time_factor']:g} | {b['encoder_parameters']:,} |")
     atomic.write_text(root / "budget.md", "\n".join(lines) + "\n")
     atomic.write_json(root / "budget.json", budget, indent=2, sort_keys=True)
+    # Variants on other data (another root or image size) were scored on other test images.
+    one_data_set = len({(str(c.data.root), int(c.data.image_size))
+                        for c in configs.values()}) == 1
     table = summarise(root, results, per_image,
                       f"Stage-1 capacity at equal wall time ({base.category}, config "
                       f"{base.name}, the time of {base_steps} base steps, seed "
-                      f"{int(base.seed)})")
+                      f"{int(base.seed)})", paired=one_data_set)
     print("\n".join(lines) + "\n\n" + table)
     print(f"written: {root / 'table.md'}, {root / 'budget.md'}")
 

@@ -49,9 +49,12 @@ def _present(results: dict[str, dict]) -> list[tuple[str, str, str, str]]:
     return [m for m in METRICS if all(m[0] in r for r in results.values())]
 
 
-def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], title: str
-              ) -> str:
-    """Write table.md, results.json and compare.png; returns the markdown table."""
+def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], title: str,
+              *, paired: bool = True) -> str:
+    """Write table.md, results.json and compare.png; returns the markdown table.
+
+    ``paired=False`` (the variants were scored on different images, e.g. data sets of other
+    image sizes) leaves out the paired differences from the first variant."""
     names = list(results)
     ref = names[0]
     metrics = _present(results)
@@ -66,7 +69,10 @@ def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], 
         lines.append(f"| {n} | " + " | ".join(cells)
                      + f" | {r['view_distinctness_js_bits']:.3f} |")
     differences = {}
-    if len(names) > 1:
+    if len(names) > 1 and not paired:
+        lines += ["", "No paired differences: the variants were scored on different test "
+                      "images (different data sets)."]
+    if len(names) > 1 and paired:
         lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over the same "
                        f"{results[ref]['num_images']} test images):"), "",
                   "| variant minus " + ref + " | " + " | ".join(labels) + " |",

@@ -81,3 +81,21 @@ def test_sweep_command_writes_budget_and_table(tmp_path):
     table = (tmp_path / "table.md").read_text()
     assert "| no_stn |" in table and "minus base" in table
     assert "| no_stn | model.encoder.use_conv_stn=False |" in (tmp_path / "budget.md").read_text()
+
+
+def test_summary_of_unpaired_variants_has_no_paired_differences(tmp_path):
+    from experiments import compare_plan
+
+    def result(v):
+        cell = {"value": v, "low": v - 0.01, "high": v + 0.01}
+        return {**{k: cell for k, *_ in compare_plan.METRICS[:4]},
+                "view_distinctness_js_bits": 0.0, "num_images": 3}
+
+    hits = {"pck_4_hits": [1, 0, 1], "pck_8_hits": [1, 1, 1], "pck_16_hits": [1, 1, 1],
+            "pck_count": [2, 2, 2], "identity_hits": [1, 0, 0], "identity_count": [1, 1, 1]}
+    results, per_image = {"a": result(0.5), "b": result(0.6)}, {"a": hits, "b": hits}
+    unpaired = compare_plan.summarise(tmp_path, results, per_image, "t", paired=False)
+    assert "No paired differences" in unpaired and "minus a" not in unpaired
+    assert json.loads((tmp_path / "results.json").read_text())["minus a"] == {}
+    paired = compare_plan.summarise(tmp_path, results, per_image, "t")
+    assert "| b | +0.000 [+0.000, +0.000]" in paired  # same per-image hits: zero difference
