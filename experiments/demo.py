@@ -1,9 +1,8 @@
 """`make demo`: the quick end-to-end experiment on the embedded chair data.
 
 Renders the chair template's m views and random views with projected keypoints, generates a
-small real-like chair set (contact sheet), trains stage 1 and stage 2 (the encoder fine-tuned)
-with the ``demo`` config (``experiments/configs/demo.py`` says what it measured and why),
-evaluates on held-out instances and prints the headline numbers and the report path.
+small real-like chair set (contact sheet), trains stage 1 and stage 2 with the ``quick``
+config, evaluates on held-out instances and prints the headline numbers and the report path.
 
   python -m experiments.demo --workdir=runs/demo
 """
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from absl import app, flags
 
-from experiments.configs import demo as demo_config
+from experiments.configs import quick
 from experiments.demo_headline import headline
 from mvkp_jax import descriptor_report, pipeline, plots, runtime
 from mvkp_jax.data.sources import load_split, prepare_data
@@ -50,7 +49,7 @@ def main(argv):
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     workdir = Path(_WORKDIR.value).resolve()
-    config = demo_config.get_config()
+    config = quick.get_config()
     sheets = contact_sheets(config, workdir)
     # Stage 1 alone first, so its descriptor report (PCK, keypoint identity, maps) is written;
     # the full run then resumes the finished stage 1 and trains stage 2.

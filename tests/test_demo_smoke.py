@@ -1,4 +1,4 @@
-"""`make demo`'s module end to end on the demo config shrunk to seconds: contact sheets, stage 1
+"""`make demo`'s module end to end on the quick config shrunk to seconds: contact sheets, stage 1
 alone with its descriptor report, the full run, the headline and the pictures it names."""
 
 import subprocess
@@ -11,13 +11,13 @@ DRIVER = """
 import sys, types
 from absl import app
 from experiments import demo
-from experiments.configs import demo as demo_config
-demo.demo_config = types.SimpleNamespace(get_config=lambda: demo_config.get_config("smoke"))
+from experiments.configs import default, quick
+demo.quick = types.SimpleNamespace(get_config=lambda: default.shrink(quick.get_config()))
 app.run(demo.main, argv=["demo", "--workdir=" + sys.argv[1]])
 """
 
 
-def test_demo_runs_end_to_end_on_the_shrunk_demo_config(tmp_path):
+def test_demo_runs_end_to_end_on_the_shrunk_quick_config(tmp_path):
     run = subprocess.run([sys.executable, "-c", DRIVER, str(tmp_path / "demo")], cwd=ROOT,
                          capture_output=True, text=True, timeout=900, check=False)
     assert run.returncode == 0, run.stderr[-3000:]

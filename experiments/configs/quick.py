@@ -1,14 +1,13 @@
-"""The ablations' quick recipe, and `make demo`'s until session 9 (``demo.py`` now adds 5,000
-images and a fine-tuned stage 2): the whole method (both stages, m = 3 views, correspondence
-maps) on chair in minutes on 2 CPU cores.
+"""The demo: the whole method (both stages, m = 3 views, correspondence maps) on chair within
+the 15 minutes of `make demo` on 2 CPU cores.
 
 Stage 2 runs with the encoder frozen, as the authors trained it, on cached descriptor maps
 (4 copies: the clean image and 3 augmented draws): a fine-tuned step also runs the encoder's
 backward pass, and the fine-tuned demo of session 2 (600 steps) stayed at chance (RESULTS.md,
 "Earlier, smaller runs").
 
-Measured by `make demo` with this config on a fresh clone (quiet 2-core AMD EPYC, pip cache
-warm; RESULTS.md, "The demo"): 10 min 40 s wall in all; test MedErr 47.3 [36.9, 59.8], Acc_pi/6 0.395
+Measured by `make demo` on a fresh clone (quiet 2-core AMD EPYC, pip cache warm; RESULTS.md,
+"The demo"): 10 min 40 s wall in all; test MedErr 47.3 [36.9, 59.8], Acc_pi/6 0.395
 [0.342, 0.451] on 304 held-out chairs (chance: 90 and 0.167); stage-1 PCK@8px 0.321
 [0.305, 0.337], keypoint identity 0.413; calibrated confidence ECE 0.045. The issue's target
 (Acc_pi/6 >= 0.5, MedErr <= 30) is not met: validation MedErr was still falling at the last
@@ -19,9 +18,8 @@ several thousand that cpu_full trains.
 Measured since on the query-branch data (RESULTS.md, "The views claim with three seeds and
 2,000 test chairs"; 2,000 test chairs, m = 3 without L(I2), seed 0): fine-tuning the encoder
 in stage 2 with the same 2,000 steps raises Acc_pi/6 from 0.328 to 0.409 (+0.082 [+0.056,
-+0.108]), at twice the time (9.4 against 4.7 minutes a run, scoring included). Session 8's
-validation curves at 5,000 images then showed 1,300 fine-tuned steps keep most of that gain,
-which is what ``demo.py`` trains.
++0.108]), at twice the time (9.4 against 4.7 minutes a run, scoring included). That would
+take the demo past its 15 minutes, so the demo keeps the frozen cache.
 
 Levers tried at the demo's budget (RESULTS.md, "The demo's levers at its budget"; 600
 validation images, paired intervals): fine-tuning for 1,200 steps (equal wall time), learning
