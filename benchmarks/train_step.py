@@ -63,7 +63,7 @@ from mvkp_jax.model_config import (
     pose_bins,
     pose_model_config,
 )
-from mvkp_jax.models import layers
+from mvkp_jax.models import layers, parameter_count
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train.descriptor import make_descriptor_loss_fn
@@ -210,8 +210,7 @@ def param_counts(model: nnx.Module) -> dict[str, int]:
         parts = {"encoder": model}
     else:
         parts = {"encoder": model.encoder, "pose_net": model.pose_net}
-    return {k: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(nnx.state(v, nnx.Param)))
-            for k, v in parts.items()}
+    return {k: parameter_count(v) for k, v in parts.items()}
 
 
 def time_jax(case: Case, config: ml_collections.ConfigDict, batch: dict[str, np.ndarray],

@@ -48,15 +48,14 @@ flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 def encoder_parameters(config) -> int:
     """Parameter count of the descriptor encoder ``config`` builds."""
-    import jax
     from flax import nnx
 
     from mvkp_jax.model_config import encoder_config
+    from mvkp_jax.models import parameter_count
     from mvkp_jax.models.encoder import DescriptorEncoder
 
-    encoder = nnx.eval_shape(lambda: DescriptorEncoder(encoder_config(config),
-                                                        rngs=nnx.Rngs(0)))
-    return sum(int(x.size) for x in jax.tree.leaves(nnx.state(encoder, nnx.Param)))
+    return parameter_count(nnx.eval_shape(
+        lambda: DescriptorEncoder(encoder_config(config), rngs=nnx.Rngs(0))))
 
 
 def probe_rate(config, probe_dir: Path, steps: int) -> float:
@@ -64,7 +63,7 @@ def probe_rate(config, probe_dir: Path, steps: int) -> float:
     probe = apply_overrides(config, {"descriptor.steps": steps, "descriptor.eval_every": 0,
                                      "log_every": 10, "checkpoint.every": 10 * steps})
     pipeline.train_and_evaluate(probe, probe_dir, evaluate=False, stages="descriptor")
-    return steady_rate(wd.metrics_path(probe_dir))
+    return steady_rate(probe_dir)
 
 
 def main(argv):

@@ -72,7 +72,7 @@ def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], 
     if len(names) > 1 and not paired:
         lines += ["", "No paired differences: the variants were scored on different test "
                       "images (different data sets)."]
-    if len(names) > 1 and paired:
+    elif len(names) > 1:
         lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over the same "
                        f"{results[ref]['num_images']} test images):"), "",
                   "| variant minus " + ref + " | " + " | ".join(labels) + " |",

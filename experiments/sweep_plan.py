@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ast
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from mvkp_jax.errors import UserError
+from mvkp_jax.train.writer import read_metrics
 
 # The issue's capacity levers at the base's wall time (the CPU presets' encoder: width 0.25,
 # d = 64, the conv STN on), and the base trained three times as long.
@@ -81,13 +81,12 @@ def parse_variants(specs: list[str]) -> list[Variant]:
     return variants
 
 
-def steady_rate(metrics_jsonl: Path, stage: str = "descriptor", skip: int = 1) -> float:
-    """Median ``steps_per_s`` of a stage's logged windows, the first ``skip`` (compilation)
-    left out. Raises UserError when the log has too few windows to tell."""
-    rows = [json.loads(line) for line in Path(metrics_jsonl).read_text().splitlines() if line]
-    rates = [r["steps_per_s"] for r in rows if r.get("stage") == stage and "steps_per_s" in r]
+def steady_rate(workdir: Path, stage: str = "descriptor", skip: int = 1) -> float:
+    """Median ``steps_per_s`` of a stage's logged windows in ``workdir``'s metrics, the first
+    ``skip`` (compilation) left out. Raises UserError when too few windows were logged."""
+    rates = [r["steps_per_s"] for r in read_metrics(workdir, stage) if "steps_per_s" in r]
     if len(rates) <= skip:
-        raise UserError(f"{metrics_jsonl}: {len(rates)} logged windows of stage {stage!r}; "
+        raise UserError(f"{workdir}: {len(rates)} logged windows of stage {stage!r}; "
                         f"need more than {skip} to measure steps/s (probe longer)")
     return float(np.median(rates[skip:]))
 

@@ -54,10 +54,10 @@ def test_steady_rate_skips_the_compiling_window_and_other_stages(tmp_path):
             {"step": 40, "stage": "descriptor", "val_pck_8": 0.3},
             {"step": 10, "stage": "pose", "steps_per_s": 99.0}]
     path.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
-    assert sweep_plan.steady_rate(path) == 10.0
+    assert sweep_plan.steady_rate(tmp_path) == 10.0
     path.write_text(json.dumps(rows[0]) + "\n")
     with pytest.raises(UserError, match="probe longer"):
-        sweep_plan.steady_rate(path)
+        sweep_plan.steady_rate(tmp_path)
 
 
 def test_sweep_command_writes_budget_and_table(tmp_path):
