@@ -72,7 +72,8 @@ def build_estimator(config: ml_collections.ConfigDict
     templates = render_template_views(config.category, m, size,
                                       elevation=float(config.model.template_elevation))
     model = CorrespondencePoseModel(pose_model_config(config), rngs=nnx.Rngs(0))
-    return PoseEstimator(config, model, templates), templates
+    # One forward pass per image, as the recompute path: the test-time flip would double both.
+    return PoseEstimator(config, model, templates, test_time_flip=False), templates
 
 
 def make_recompute_fn(estimator: PoseEstimator):

@@ -2,6 +2,7 @@
 
   python -m experiments.evaluate --workdir=runs/quick [--split=test]
   python -m experiments.evaluate --workdir=runs/quick --stage=descriptor
+  python -m experiments.evaluate --workdir=runs/quick --notest_time_flip
 
 ``--stage=descriptor`` scores the trained stage-1 encoder again on the test split and rewrites
 <workdir>/descriptor_report/ (PCK, keypoint and part identity, view distinctness, the
@@ -24,6 +25,10 @@ _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split to 
 _STAGE = flags.DEFINE_enum("stage", "pose", ["pose", "descriptor"],
                            "pose: the finished model's pose report; descriptor: the stage-1 "
                            "descriptor report (test split).")
+_FLIP = flags.DEFINE_bool("test_time_flip", None,
+                          "Predict from each image and its left-right mirror "
+                          "(mvkp_jax.test_time_flip); unset: the workdir config's "
+                          "pose.test_time_flip. Refits the calibration to match.")
 flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
@@ -41,7 +46,8 @@ def main(argv):
                 raise app.UsageError("--stage=descriptor scores the test split only")
             print(_descriptor_report(_WORKDIR.value))
             return
-        report = evaluation.evaluate_workdir(_WORKDIR.value, split=_SPLIT.value)
+        report = evaluation.evaluate_workdir(_WORKDIR.value, split=_SPLIT.value,
+                                             test_time_flip=_FLIP.value)
     print(report["markdown"])
 
 

@@ -47,6 +47,8 @@ class PlattCalibration:
       threshold_deg: the error threshold of the event whose probability is returned.
       half_width_deg: the window of ``decoding.pose_score`` the raw scores were taken with.
       checkpoint: what the fit belongs to (e.g. {"stage": "pose", "step": 40, "best": true}).
+      test_time_flip: whether the raw scores came from flip-averaged heads
+        (``mvkp_jax.test_time_flip``); files written before the option existed lack it: False.
     """
 
     a: float
@@ -56,6 +58,7 @@ class PlattCalibration:
     threshold_deg: float = THRESHOLD_DEG
     half_width_deg: float = THRESHOLD_DEG
     checkpoint: dict[str, Any] = dataclasses.field(default_factory=dict)
+    test_time_flip: bool = False
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
         """Raw scores (B,) in [0, 1] -> calibrated probabilities (B,)."""
@@ -84,7 +87,8 @@ def fit_platt(raw: np.ndarray, correct: np.ndarray, *, l2: float = 1e-4,
               **fields: Any) -> PlattCalibration:
     """Fit Platt scaling of raw scores (N,) to outcomes ``correct`` (N,) bool.
 
-    ``fields`` go to ``PlattCalibration`` (threshold_deg, half_width_deg, checkpoint). A tiny
+    ``fields`` go to ``PlattCalibration`` (threshold_deg, half_width_deg, checkpoint,
+    test_time_flip). A tiny
     L2 penalty on ``a`` keeps the fit unique when all raw scores are equal.
     """
     from scipy import optimize  # only fitting needs it; inference should not import it

@@ -65,7 +65,8 @@ def fit_calibration(estimator: PoseEstimator, val: dict[str, np.ndarray], workdi
     correct = predictions["error_deg"] < calibration.THRESHOLD_DEG
     fit = calibration.fit_platt(predictions["raw_confidence"], correct,
                                 half_width_deg=estimator.half_width,
-                                checkpoint=estimator.checkpoint)
+                                checkpoint=estimator.checkpoint,
+                                test_time_flip=estimator.test_time_flip)
     fit.save(workdir)
     estimator.calibration = fit
     return fit
@@ -131,12 +132,14 @@ class _WorkdirSplits:
 
 
 def evaluate_workdir(workdir: str | Path, *, split: str = "test",
-                     data: sources.ExperimentData | None = None) -> dict[str, Any]:
+                     data: sources.ExperimentData | None = None,
+                     test_time_flip: bool | None = None) -> dict[str, Any]:
     """Score a trained workdir (method or baseline) on ``split``; writes and returns the
     report. The confidence is first calibrated on the val split (``calibration.json``).
 
     ``data``: the experiment's prepared data (the training run passes it); otherwise only
-    the splits scored are read from the workdir's data.
+    the splits scored are read from the workdir's data. ``test_time_flip``: predict from each
+    image and its mirror (``mvkp_jax.test_time_flip``); None: the workdir config's.
     """
     workdir = Path(workdir).resolve()
     config = wd.load_config(workdir)
@@ -147,7 +150,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
     images, true = arrays["image"], arrays["angles"]
     out_dir = wd.report_dir(workdir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    estimator = PoseEstimator.from_checkpoint(workdir)
+    estimator = PoseEstimator.from_checkpoint(workdir, test_time_flip=test_time_flip)
     fit = fit_calibration(estimator, splits.split_arrays("val"), workdir)
     predictions, metrics = scoring.evaluate(estimator_predict_fn(estimator), arrays,
                                             intervals=True)
@@ -156,7 +159,8 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
     legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
     confidence = confidence_report(predictions["confidence"], predictions["raw_confidence"],
                                    errors, fit)
-    name = f"{config.category} ({config.method}, {config.name})"
+    flip = ", test-time flip" if estimator.test_time_flip else ""
+    name = f"{config.category} ({config.method}, {config.name}{flip})"
     plot_paths = report.plot_split(name, images, predictions, metrics, confidence, out_dir)
     if estimator.method == "method":
         plot_paths += correspondence_overlays(estimator, images, out_dir, config.category,
@@ -166,6 +170,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
     result = {
         "category": config.category, "method": config.method, "config": config.name,
         "split": split, "num_views": int(config.model.num_views),
+        "test_time_flip": estimator.test_time_flip,
         "use_query_branch": bool(config.model.pose.use_query_branch),
         "regime": config.data.regime, "per_class": {config.category: metrics},
         "legacy_sqrt2": {config.category: legacy},

@@ -107,6 +107,24 @@ def angles_from_rotation(rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray, n
     return azimuth, elevation, tilt
 
 
+# The image mirrored left-right (u -> W - u) shows a left-right symmetric object at
+# (-azimuth, elevation, -tilt): with M = diag(-1, 1, 1), which mirrors camera x and Pascal3D+
+# object x (the left-right axis), M R(a, e, t) M = R(-a, e, -t) (tests/test_test_time_flip.py).
+MIRROR_SIGNS = (-1.0, 1.0, -1.0)
+
+
+def mirror_angles(angles: ArrayLike) -> np.ndarray:
+    """(..., 3) degrees (azimuth, elevation, tilt) -> the pose of the mirrored image:
+    (-azimuth mod 360, elevation, -tilt), for objects symmetric about their left-right plane."""
+    a = _check_finite("angles", np.asarray(angles, np.float64))
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"angles must have shape (..., 3); got {a.shape}")
+    out = a * np.asarray(MIRROR_SIGNS)
+    out[..., 0] = np.mod(out[..., 0], 360.0)
+    out[..., 0] = np.where(out[..., 0] >= 360.0, 0.0, out[..., 0])
+    return out
+
+
 def wrap_degrees(angle: ArrayLike) -> np.ndarray:
     """Wrap degrees into (-180, 180]."""
     a = np.mod(np.asarray(angle, dtype=np.float64) + 180.0, 360.0) - 180.0

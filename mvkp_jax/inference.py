@@ -36,6 +36,7 @@ from mvkp_jax.calibration import THRESHOLD_DEG, PlattCalibration
 from mvkp_jax.decoding import decode_angles, pose_score
 from mvkp_jax.experiment import restore_model
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
+from mvkp_jax.test_time_flip import with_test_time_flip
 
 OUTPUT_KEYS = ("azimuth", "elevation", "tilt", "confidence", "raw_confidence", "calibrated")
 
@@ -50,15 +51,21 @@ class PoseEstimator:
       templates: ``workdir.load_templates`` output (the method only).
       decode: "soft" or "argmax" angle decoding (default: the config's).
       calibration: maps raw scores to P(error < pi/6); None gives the raw score.
+      test_time_flip: average the heads over each image and its left-right mirror
+        (``mvkp_jax.test_time_flip``; twice the compute); None: ``pose.test_time_flip`` of
+        the config.
     """
 
     def __init__(self, config: ml_collections.ConfigDict, model: nnx.Module,
                  templates: Mapping[str, np.ndarray] | None = None, *,
-                 decode: str | None = None, calibration: PlattCalibration | None = None):
+                 decode: str | None = None, calibration: PlattCalibration | None = None,
+                 test_time_flip: bool | None = None):
         self.config = config
         self.bins = model_config.pose_bins(config)
         self.image_size = int(config.data.image_size)
         self.decode = decode or str(config.pose.decode)
+        self.test_time_flip = (model_config.uses_test_time_flip(config)
+                               if test_time_flip is None else bool(test_time_flip))
         self.workdir: Path | None = None
         self.checkpoint: dict[str, Any] = {}
         self.calibration = calibration
@@ -93,7 +100,13 @@ class PoseEstimator:
 
     def _logits(self, state, images, template_desc):
         model = nnx.merge(self._graphdef, state)
-        return model(images) if template_desc is None else model(images, template_desc)
+
+        def logits(x):
+            return model(x) if template_desc is None else model(x, template_desc)
+
+        if self.test_time_flip:
+            return with_test_time_flip(logits, self.bins)(images)
+        return logits(images)
 
     def _angles_and_score(self, state, images, template_desc, half_width):
         logits = self._logits(state, images, template_desc)
@@ -102,7 +115,8 @@ class PoseEstimator:
 
     def logits_fn(self, images: jax.Array) -> dict[str, jax.Array]:
         """images (B, H, W, 3) float in [0, 1] -> logits (with the cached template
-        descriptors for the method)."""
+        descriptors for the method; flip-averaged log-probabilities with
+        ``test_time_flip``)."""
         return self._predict(self._state, images, self.template_desc)
 
     def logits_uncached(self, images: jax.Array, template_images: jax.Array,
@@ -115,14 +129,16 @@ class PoseEstimator:
 
     @classmethod
     def from_checkpoint(cls, workdir: str | Path, *, best: bool = True,
-                        decode: str | None = None,
+                        decode: str | None = None, test_time_flip: bool | None = None,
                         compilation_cache: bool = True) -> PoseEstimator:
         """Load ``<workdir>``'s trained model (the best by validation MedErr if present).
 
         Serves both kinds of workdir ``experiments.train`` writes: the method (stage-2
         checkpoint plus templates) and the baseline. ``compilation_cache`` turns on JAX's
         persistent compilation cache (``runtime.enable_compilation_cache``) unless the
-        process already has one, so a second process starts in seconds.
+        process already has one, so a second process starts in seconds. ``test_time_flip``
+        None takes the workdir config's; a calibration fitted with the other setting is not
+        applied.
         """
         if compilation_cache and not jax.config.jax_compilation_cache_dir:
             runtime.enable_compilation_cache()
@@ -135,13 +151,21 @@ class PoseEstimator:
         except ValueError as err:
             logging.warning("%s; confidence is the raw score", err)
             calibration = None
+        flip = (model_config.uses_test_time_flip(config) if test_time_flip is None
+                else bool(test_time_flip))
+        if calibration is not None and calibration.test_time_flip != flip:
+            logging.warning("%s was fitted with test_time_flip=%s, not %s: confidence is the "
+                            "raw score (re-run experiments.evaluate to refit)",
+                            wd.calibration_path(workdir), calibration.test_time_flip, flip)
+            calibration = None
         if calibration is not None and calibration.checkpoint != checkpoint:
             logging.warning("%s was fitted for checkpoint %s, not the restored %s: "
                             "confidence is the raw score (re-run experiments.evaluate to "
                             "refit)", wd.calibration_path(workdir), calibration.checkpoint,
                             checkpoint)
             calibration = None
-        estimator = cls(config, model, templates, decode=decode, calibration=calibration)
+        estimator = cls(config, model, templates, decode=decode, calibration=calibration,
+                        test_time_flip=flip)
         estimator.workdir = workdir
         estimator.checkpoint = checkpoint
         return estimator

@@ -59,3 +59,10 @@ def pose_bins(config: ml_collections.ConfigDict) -> PoseBins:
 def correspondence_size(config: ml_collections.ConfigDict) -> int:
     """Side of the correspondence maps fed to the pose network."""
     return pose_model_config(config).map_size
+
+
+def uses_test_time_flip(config: ml_collections.ConfigDict) -> bool:
+    """``pose.test_time_flip``: predict from the image and its mirror (``test_time_flip``).
+    Workdirs written before the option existed lack it and keep predicting without it (their
+    ``calibration.json`` was fitted that way)."""
+    return bool(config.pose.get("test_time_flip", False))

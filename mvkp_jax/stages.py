@@ -34,9 +34,16 @@ from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData
 from mvkp_jax.losses.pose import PoseLossFn
-from mvkp_jax.model_config import baseline_config, encoder_config, pose_bins, pose_model_config
+from mvkp_jax.model_config import (
+    baseline_config,
+    encoder_config,
+    pose_bins,
+    pose_model_config,
+    uses_test_time_flip,
+)
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
+from mvkp_jax.test_time_flip import with_test_time_flip
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import feature_cache, sharding
 from mvkp_jax.train import pose as stage2
@@ -152,8 +159,11 @@ def _rng(config: ml_collections.ConfigDict, stage: str, step: int) -> np.random.
 
 def _val_metrics(logits_fn: Callable[[jax.Array], dict[str, jax.Array]], data: ExperimentData,
                  config: ml_collections.ConfigDict) -> dict[str, Any]:
-    """``viewpoint_metrics`` of ``logits_fn`` (images -> logits) on the validation split."""
+    """``viewpoint_metrics`` of ``logits_fn`` (images -> logits) on the validation split,
+    with the test-time flip where the config asks for it (as ``PoseEstimator`` predicts)."""
     bins, decode = pose_bins(config), str(config.pose.decode)
+    if uses_test_time_flip(config):
+        logits_fn = with_test_time_flip(logits_fn, bins)
 
     def predict(images):
         angles, confidence = scoring.predict_angles(logits_fn, images, bins,

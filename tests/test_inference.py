@@ -141,3 +141,47 @@ def test_a_tiny_image_is_refused(workdirs, tmp_path):
     _write_png(tmp_path / "big.png", np.zeros((64, 64, 3), np.uint8))
     with pytest.raises(image_files.ImageError, match=r"big.png: 8x8 pixels"):
         estimator.predict_files([tmp_path / "big.png"], {"big.png": [0, 0, 8, 8]})
+
+
+def test_selective_gain_by_hand():
+    from experiments.flip_gain import selective_gain
+
+    errors = np.array([10.0, 50.0, 20.0, 40.0])  # half within 30 degrees
+    assert selective_gain(errors, np.array([0.9, 0.1, 0.8, 0.2])) == pytest.approx(0.5)
+    assert selective_gain(errors, np.array([0.9, 0.8, 0.1, 0.2])) == pytest.approx(0.0)
+    assert selective_gain(errors, np.array([0.1, 0.9, 0.2, 0.8])) == pytest.approx(-0.5)
+
+
+def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
+    from experiments.flip_gain import compare_workdir
+    from mvkp_jax.metrics import pose_errors_deg
+
+    workdir = workdirs["method"]
+    files = {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()}
+    rows = compare_workdir(str(workdir))
+    assert {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()} == files
+    # The smoke config flips at test time, so evaluation saved the flipped predictions.
+    saved = load_predictions(workdir)
+    assert rows["test"]["n"] == len(saved["error_deg"])
+    assert rows["test"]["flip"]["med_err"] == pytest.approx(np.median(saved["error_deg"]),
+                                                            abs=1e-3)
+    out = PoseEstimator.from_checkpoint(workdir, test_time_flip=False).predict(
+        _test_images(workdir))
+    plain = pose_errors_deg(np.stack([out["azimuth"], out["elevation"], out["tilt"]], -1),
+                            saved["true"])
+    assert rows["test"]["plain"]["acc_pi_6"] == pytest.approx(np.mean(plain < 30.0))
+    d = rows["test"]["difference"]["acc_pi_6"]
+    assert d["difference"] == pytest.approx(np.mean(saved["error_deg"] < 30.0)
+                                            - np.mean(plain < 30.0))
+    assert d["low"] <= d["difference"] <= d["high"]
+
+
+def test_a_calibration_fitted_with_the_other_flip_setting_is_not_applied(workdirs):
+    workdir = workdirs["baseline"]
+    assert json.loads((workdir / CALIBRATION_FILE).read_text())["test_time_flip"] is True
+    images = _test_images(workdir)[:2]
+    with_flip = PoseEstimator.from_checkpoint(workdir).predict(images)
+    assert with_flip["calibrated"].all()
+    without = PoseEstimator.from_checkpoint(workdir, test_time_flip=False).predict(images)
+    assert not without["calibrated"].any()
+    np.testing.assert_array_equal(without["confidence"], without["raw_confidence"])

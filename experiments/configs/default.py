@@ -129,6 +129,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.pose.feature_cache_dtype = "float16"  # float16 | bfloat16 | float32
     c.pose.eval_every = 500
     c.pose.decode = "soft"
+    # Predict from the image and its left-right mirror (mvkp_jax.test_time_flip; every
+    # category here is left-right symmetric). Measured on 2,000 held-out chairs, five models:
+    # Acc_pi/6 +0.018 to +0.041 at twice the inference cost (RESULTS.md, "Test-time flip").
+    c.pose.test_time_flip = True
 
     c.checkpoint = ml_collections.ConfigDict()
     c.checkpoint.every = 250

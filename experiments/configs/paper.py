@@ -33,5 +33,6 @@ def get_config(arg=None):
     c.pose.loss = "authors"
     c.pose.finetune_encoder = False
     c.pose.decode = "argmax"
+    c.pose.test_time_flip = False  # the authors predict from the image alone
     c.checkpoint.every = 2000
     return default.finish(c, arg)

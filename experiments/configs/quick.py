@@ -26,6 +26,10 @@ validation images, paired intervals): fine-tuning for 1,200 steps (equal wall ti
 rate 3e-3, 8 cached copies and 6,000 training images each moved validation Acc_pi/6 by at most
 0.025 from 0.375, every paired interval containing 0. What came near the target (0.495) took
 96 px, 3,000 steps at batch 32: about 4.5x this stage 2, more than 2 cores give in 15 minutes.
+
+Since session 10 the demo predicts with the test-time flip (``pose.test_time_flip``, from
+``default``); the figures above were measured before it. On five session-8 models of this
+recipe at n = 5,000 it added 0.018 to 0.041 to test Acc_pi/6 (RESULTS.md, "Test-time flip").
 """
 
 from experiments.configs import default
