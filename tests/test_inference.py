@@ -144,7 +144,7 @@ def test_a_tiny_image_is_refused(workdirs, tmp_path):
 
 
 def test_selective_gain_by_hand():
-    from experiments.flip_gain import selective_gain
+    from experiments.flip_plan import selective_gain
 
     errors = np.array([10.0, 50.0, 20.0, 40.0])  # half within 30 degrees
     assert selective_gain(errors, np.array([0.9, 0.1, 0.8, 0.2])) == pytest.approx(0.5)
@@ -153,7 +153,7 @@ def test_selective_gain_by_hand():
 
 
 def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
-    from experiments.flip_gain import compare_workdir
+    from experiments.flip_plan import compare_workdir
     from mvkp_jax.metrics import pose_errors_deg
 
     workdir = workdirs["method"]

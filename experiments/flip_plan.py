@@ -1,0 +1,81 @@
+"""Scoring a trained workdir with and without the test-time flip (``experiments.flip_gain``).
+
+Flag-free, so tests and other tools import it without absl's global flags.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mvkp_jax import bootstrap, scoring
+from mvkp_jax.data import sources
+from mvkp_jax.evaluation import EVAL_BATCH
+from mvkp_jax.inference import PoseEstimator
+from mvkp_jax.workdir import load_config
+
+SELECTIVE_FRACTION = 0.5
+
+
+def selective_gain(errors_deg: np.ndarray, score: np.ndarray,
+                   fraction: float = SELECTIVE_FRACTION) -> float:
+    """Acc_pi/6 of the ``fraction`` of images with the highest ``score`` minus Acc_pi/6 of
+    all: errors_deg, score (N,)."""
+    correct = np.asarray(errors_deg) < 30.0
+    keep = max(1, int(round(fraction * correct.size)))
+    top = np.argsort(-np.asarray(score), kind="stable")[:keep]
+    return float(correct[top].mean() - correct.mean())
+
+
+def score_split(estimator: PoseEstimator, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-image geodesic errors (N,) and raw confidences (N,) of one split."""
+    def predict(images):
+        out = estimator.predict(images, batch_size=EVAL_BATCH)
+        return {"angles": np.stack([out["azimuth"], out["elevation"], out["tilt"]], -1),
+                "raw": out["raw_confidence"]}
+
+    predictions, _ = scoring.evaluate(predict, arrays)
+    return {"errors": predictions["error_deg"], "raw": predictions["raw"]}
+
+
+def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
+    """{split: {"n", "plain", "flip" (MedErr, Acc_pi/6, selective gain), "difference"}}."""
+    config = load_config(workdir)
+    splits = ["test", *sources.extra_split_names(config, workdir)]
+    arrays = {s: sources.load_split(config, workdir, s) for s in splits}
+    scored = {}
+    for flip in (False, True):
+        est = PoseEstimator.from_checkpoint(workdir, test_time_flip=flip)
+        scored[flip] = {s: score_split(est, a) for s, a in arrays.items() if len(a["image"])}
+    rows = {}
+    for split, plain in scored[False].items():
+        flipped = scored[True][split]
+        diff = bootstrap.paired_difference(flipped["errors"], plain["errors"])
+        rows[split] = {
+            "n": int(plain["errors"].size),
+            **{name: {"med_err": float(np.median(s["errors"])),
+                      "acc_pi_6": float(np.mean(s["errors"] < 30.0)),
+                      "selective_gain": selective_gain(s["errors"], s["raw"])}
+               for name, s in (("plain", plain), ("flip", flipped))},
+            "difference": {k: diff[k] for k in ("med_err", "acc_pi_6")},
+        }
+    return rows
+
+
+def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Markdown rows of ``{workdir: compare_workdir(workdir)}``."""
+    lines = ["| workdir | split | n | MedErr plain -> flip | Acc_pi/6 plain -> flip | "
+             "Acc_pi/6 flip minus plain [95%] | selective gain plain -> flip |",
+             "|---|---|---:|---|---|---|---|"]
+    for workdir, rows in results.items():
+        for split, r in rows.items():
+            d = r["difference"]["acc_pi_6"]
+            lines.append(
+                f"| {Path(workdir).name} | {split} | {r['n']} | {r['plain']['med_err']:.1f} -> "
+                f"{r['flip']['med_err']:.1f} | {r['plain']['acc_pi_6']:.3f} -> "
+                f"{r['flip']['acc_pi_6']:.3f} | {d['difference']:+.3f} [{d['low']:+.3f}, "
+                f"{d['high']:+.3f}] | {r['plain']['selective_gain']:+.3f} -> "
+                f"{r['flip']['selective_gain']:+.3f} |")
+    return "\n".join(lines) + "\n"
