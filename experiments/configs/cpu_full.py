@@ -1,9 +1,11 @@
 """The best model this 2-core machine trains in about two hours.
 
-Measured (RESULTS.md): 1 h 50 min while sharing the cores with two or three other training
-runs (data 1.3 min, stage 1 0.41 s/step, stage 2 with the encoder fine-tuned 1.07 s/step);
-held-out test MedErr 11.55, Acc_pi/6 0.775. The earlier 4,000 + 8,000 steps would have needed
-about 2 h 50 min at those rates, and validation MedErr was flattening by step 5,000.
+Measured on today's generator (RESULTS.md, "cpu_full", session 10; one seed, without the
+test-time flip): 74 min (data 1.4, stage 1 14.8, stage 2 fine-tuned 54.6); held-out test
+MedErr 14.35, Acc_pi/6 0.695 [0.655, 0.730] (n = 600); held-out styles 0.406 and held-out
+appearance 0.408, 0.58 of in-family. On the narrower generator before issue #19 it scored
+0.775 (1 h 50 min while sharing the cores with other runs). The earlier 4,000 + 8,000 steps
+would have needed about 2 h 50 min, and validation MedErr was flattening by step 5,000.
 """
 
 from experiments.configs import default
