@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from mvkp_jax import bootstrap, scoring
+from mvkp_jax.calibration import THRESHOLD_DEG, accuracy_vs_coverage
 from mvkp_jax.data import sources
-from mvkp_jax.evaluation import EVAL_BATCH
+from mvkp_jax.evaluation import estimator_predict_fn
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.workdir import load_config
 
@@ -22,22 +23,16 @@ SELECTIVE_FRACTION = 0.5
 def selective_gain(errors_deg: np.ndarray, score: np.ndarray,
                    fraction: float = SELECTIVE_FRACTION) -> float:
     """Acc_pi/6 of the ``fraction`` of images with the highest ``score`` minus Acc_pi/6 of
-    all: errors_deg, score (N,)."""
-    correct = np.asarray(errors_deg) < 30.0
-    keep = max(1, int(round(fraction * correct.size)))
-    top = np.argsort(-np.asarray(score), kind="stable")[:keep]
-    return float(correct[top].mean() - correct.mean())
+    all (the report's accuracy vs coverage): errors_deg, score (N,)."""
+    correct = np.asarray(errors_deg) < THRESHOLD_DEG
+    top = accuracy_vs_coverage(score, correct, (fraction,))["accuracy"][0]
+    return float(top - correct.mean())
 
 
 def score_split(estimator: PoseEstimator, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per-image geodesic errors (N,) and raw confidences (N,) of one split."""
-    def predict(images):
-        out = estimator.predict(images, batch_size=EVAL_BATCH)
-        return {"angles": np.stack([out["azimuth"], out["elevation"], out["tilt"]], -1),
-                "raw": out["raw_confidence"]}
-
-    predictions, _ = scoring.evaluate(predict, arrays)
-    return {"errors": predictions["error_deg"], "raw": predictions["raw"]}
+    predictions, _ = scoring.evaluate(estimator_predict_fn(estimator), arrays)
+    return {"errors": predictions["error_deg"], "raw": predictions["raw_confidence"]}
 
 
 def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
@@ -56,7 +51,7 @@ def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
         rows[split] = {
             "n": int(plain["errors"].size),
             **{name: {"med_err": float(np.median(s["errors"])),
-                      "acc_pi_6": float(np.mean(s["errors"] < 30.0)),
+                      "acc_pi_6": float(np.mean(s["errors"] < THRESHOLD_DEG)),
                       "selective_gain": selective_gain(s["errors"], s["raw"])}
                for name, s in (("plain", plain), ("flip", flipped))},
             "difference": {k: diff[k] for k in ("med_err", "acc_pi_6")},

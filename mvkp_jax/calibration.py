@@ -88,8 +88,8 @@ def fit_platt(raw: np.ndarray, correct: np.ndarray, *, l2: float = 1e-4,
     """Fit Platt scaling of raw scores (N,) to outcomes ``correct`` (N,) bool.
 
     ``fields`` go to ``PlattCalibration`` (threshold_deg, half_width_deg, checkpoint,
-    test_time_flip). A tiny
-    L2 penalty on ``a`` keeps the fit unique when all raw scores are equal.
+    test_time_flip). A tiny L2 penalty on ``a`` keeps the fit unique when all raw scores are
+    equal.
     """
     from scipy import optimize  # only fitting needs it; inference should not import it
 

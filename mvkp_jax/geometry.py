@@ -101,8 +101,7 @@ def angles_from_rotation(rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray, n
     c = np.where(degenerate, 0.0, c)
     t = np.where(degenerate, np.arctan2(r[..., 1, 0], r[..., 0, 0]), t)
     elevation = 90.0 - np.rad2deg(beta)
-    azimuth = np.mod(-np.rad2deg(c), 360.0)
-    azimuth = np.where(azimuth >= 360.0, 0.0, azimuth)  # np.mod(-tiny, 360) rounds to 360
+    azimuth = _wrap_azimuth(-np.rad2deg(c))
     tilt = wrap_degrees(np.rad2deg(t))
     return azimuth, elevation, tilt
 
@@ -120,9 +119,14 @@ def mirror_angles(angles: ArrayLike) -> np.ndarray:
     if a.shape[-1:] != (3,):
         raise ValueError(f"angles must have shape (..., 3); got {a.shape}")
     out = a * np.asarray(MIRROR_SIGNS)
-    out[..., 0] = np.mod(out[..., 0], 360.0)
-    out[..., 0] = np.where(out[..., 0] >= 360.0, 0.0, out[..., 0])
+    out[..., 0] = _wrap_azimuth(out[..., 0])
     return out
+
+
+def _wrap_azimuth(azimuth: np.ndarray) -> np.ndarray:
+    """Degrees into [0, 360)."""
+    a = np.mod(azimuth, 360.0)
+    return np.where(a >= 360.0, 0.0, a)  # np.mod(-tiny, 360) rounds to 360
 
 
 def wrap_degrees(angle: ArrayLike) -> np.ndarray:

@@ -64,8 +64,7 @@ class PoseEstimator:
         self.bins = model_config.pose_bins(config)
         self.image_size = int(config.data.image_size)
         self.decode = decode or str(config.pose.decode)
-        self.test_time_flip = (model_config.uses_test_time_flip(config)
-                               if test_time_flip is None else bool(test_time_flip))
+        self.test_time_flip = model_config.uses_test_time_flip(config, test_time_flip)
         self.workdir: Path | None = None
         self.checkpoint: dict[str, Any] = {}
         self.calibration = calibration
@@ -151,8 +150,7 @@ class PoseEstimator:
         except ValueError as err:
             logging.warning("%s; confidence is the raw score", err)
             calibration = None
-        flip = (model_config.uses_test_time_flip(config) if test_time_flip is None
-                else bool(test_time_flip))
+        flip = model_config.uses_test_time_flip(config, test_time_flip)
         if calibration is not None and calibration.test_time_flip != flip:
             logging.warning("%s was fitted with test_time_flip=%s, not %s: confidence is the "
                             "raw score (re-run experiments.evaluate to refit)",

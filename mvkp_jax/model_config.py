@@ -61,8 +61,10 @@ def correspondence_size(config: ml_collections.ConfigDict) -> int:
     return pose_model_config(config).map_size
 
 
-def uses_test_time_flip(config: ml_collections.ConfigDict) -> bool:
-    """``pose.test_time_flip``: predict from the image and its mirror (``test_time_flip``).
-    Workdirs written before the option existed lack it and keep predicting without it (their
-    ``calibration.json`` was fitted that way)."""
+def uses_test_time_flip(config: ml_collections.ConfigDict, override: bool | None = None) -> bool:
+    """``pose.test_time_flip``: predict from the image and its mirror (``test_time_flip``);
+    ``override`` (not None) wins. Workdirs written before the option existed lack it and keep
+    predicting without it (their ``calibration.json`` was fitted that way)."""
+    if override is not None:
+        return bool(override)
     return bool(config.pose.get("test_time_flip", False))
