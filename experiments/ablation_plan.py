@@ -10,7 +10,7 @@ from mvkp_jax.bootstrap import (format_differences_table, paired_difference,
                                 seeded_curve_difference, seeded_difference, seeded_interval)
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
 
-ABLATIONS = ("views", "query_branch", "regime", "baseline", "labels")
+ABLATIONS = ("views", "query_branch", "regime", "baseline", "labels", "flip")
 
 
 FINETUNED = "fine-tuned"  # the name tag of a variant whose stage 2 also trains the encoder
@@ -51,6 +51,9 @@ def variants(ablation: str, views=(1, 2, 3, 4, 5, 6, 7), labels=(250, 1000, 5000
     if ablation == "query_branch":
         return [("with L(I2)", {"model.pose.use_query_branch": True}, True),
                 ("without L(I2)", {"model.pose.use_query_branch": False}, True)]
+    if ablation == "flip":  # the training-time mirror flip, stage 2 only (train.augment)
+        return [("no flip", {"data.augment.flip_prob": 0.0}, True),
+                ("flip 0.5", {"data.augment.flip_prob": 0.5}, True)]
     if ablation == "regime":
         return [("N", {"data.regime": "N"}, False), ("D", {"data.regime": "D"}, False)]
     return [("method", {"method": "method"}, False), ("baseline", {"method": "baseline"}, False)]

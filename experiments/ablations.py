@@ -6,6 +6,7 @@ a plot in ``<workdir>/<ablation>/``:
   regime         N (real-like images only) vs D (plus clean renders of other instances)
   baseline       the method vs direct viewpoint classification at the same step budget
   labels         method vs baseline at 250, 1,000, 5,000 pose-labelled images (--labels)
+  flip           stage 2 trained with and without the mirror flip (data.augment.flip_prob)
 
   python -m experiments.ablations --ablation=views --config=experiments/configs/quick.py \
       --workdir=runs/ablations [--seeds=0,1,2]

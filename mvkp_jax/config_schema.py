@@ -15,6 +15,23 @@ OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
                  "pose.schedule_kwargs")
 
 
+# Fields added after workdirs were written, with the value the code reads where a stored
+# config lacks them (``legacy_value``); a resumed run that sets exactly that value changes
+# nothing (``train.config_checks``).
+LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
+                   "pose.finetune_encoder_from": ""}
+
+
+def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:
+    """The ``LEGACY_DEFAULTS`` field ``path`` of ``config``, or its legacy value when the
+    config (e.g. an old workdir's ``config.json``) predates it."""
+    *sections, leaf = path.split(".")
+    node = config
+    for key in sections:
+        node = node[key]
+    return node.get(leaf, LEGACY_DEFAULTS[path])
+
+
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (open sections stay whole, as one value)."""
     out = {}

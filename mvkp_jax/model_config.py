@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import ml_collections
 
+from mvkp_jax.config_schema import legacy_value
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.geometry import PoseBins, make_pose_bins
 from mvkp_jax.keypoints import get_schema
-from mvkp_jax.models.encoder import EncoderConfig
+from mvkp_jax.models.encoder import ENCODER_LAYERS, EncoderConfig
 from mvkp_jax.models.pose_model import BaselineConfig, PoseModelConfig
 
 
@@ -67,4 +69,19 @@ def uses_test_time_flip(config: ml_collections.ConfigDict, override: bool | None
     predicting without it (their ``calibration.json`` was fitted that way)."""
     if override is not None:
         return bool(override)
-    return bool(config.pose.get("test_time_flip", False))
+    return bool(legacy_value(config, "pose.test_time_flip"))
+
+
+def finetune_encoder_from(config: ml_collections.ConfigDict) -> str:
+    """``pose.finetune_encoder_from``: with the encoder otherwise frozen in stage 2, the first
+    of its ``ENCODER_LAYERS`` that stage 2 trains (it and those above it; the layers below
+    stay frozen, and their outputs are what the feature cache holds); "" when none is."""
+    start = str(legacy_value(config, "pose.finetune_encoder_from"))
+    if start and start not in ENCODER_LAYERS:
+        raise ConfigError(f"pose.finetune_encoder_from must be '' or one of {ENCODER_LAYERS}; "
+                          f"got {start!r}")
+    if start and config.pose.finetune_encoder:
+        raise ConfigError("pose.finetune_encoder_from is for a frozen encoder "
+                          "(pose.finetune_encoder=False); with finetune_encoder=True every "
+                          "layer is trained already")
+    return start

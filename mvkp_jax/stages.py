@@ -30,20 +30,23 @@ from absl import logging
 from flax import nnx
 
 from mvkp_jax import losses, scoring
+from mvkp_jax.config_schema import legacy_value
 from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.data.sources import ExperimentData
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.losses.pose import PoseLossFn
 from mvkp_jax.model_config import (
     baseline_config,
     encoder_config,
+    finetune_encoder_from,
     pose_bins,
     pose_model_config,
     uses_test_time_flip,
 )
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
-from mvkp_jax.test_time_flip import with_test_time_flip
+from mvkp_jax.test_time_flip import mirror_logits_permutations, with_test_time_flip
 from mvkp_jax.train import descriptor as stage1
 from mvkp_jax.train import feature_cache, sharding
 from mvkp_jax.train import pose as stage2
@@ -143,6 +146,18 @@ def _augment(config: ml_collections.ConfigDict) -> dict[str, Any]:
     return {"color_prob": float(a.color_prob), "color_range": tuple(a.color_range),
             "resize_prob": float(a.resize_prob),
             "resize_fractions": tuple(a.resize_fractions)}
+
+
+def _flip_prob(config: ml_collections.ConfigDict) -> float:
+    """``data.augment.flip_prob`` (0 in configs from before it), for stage 2 and the
+    baseline; the pose bins must be mirror-symmetric, as for the test-time flip."""
+    prob = float(legacy_value(config, "data.augment.flip_prob"))
+    if prob > 0:
+        try:
+            mirror_logits_permutations(pose_bins(config))
+        except ValueError as err:
+            raise ConfigError(f"data.augment.flip_prob > 0: {err}") from err
+    return prob
 
 
 def _pose_batch(images: Dataset, dist: sharding.Distributed, config: ml_collections.ConfigDict,
@@ -270,43 +285,65 @@ def _template_descriptors(graphdef: nnx.GraphDef, params, rest, images: jax.Arra
 
 
 def _frozen_template_desc(run: StageRun) -> jax.Array | None:
-    """The template descriptors of the frozen stage-1 encoder (None when it is fine-tuned)."""
-    if bool(run.config.pose.finetune_encoder):
+    """The template descriptors of the frozen stage-1 encoder (None when any of it trains)."""
+    if bool(run.config.pose.finetune_encoder) or finetune_encoder_from(run.config):
         return None
     return _template_descriptors(run.graphdef, run.state.params, run.state.rest,
                                  *_template_arrays(run.data))
+
+
+def _encoder_parts(run: StageRun) -> tuple[nnx.GraphDef, tuple]:
+    """(graphdef, (params, rest)) of the pose model's encoder at the start of stage 2."""
+    graphdef, _, _ = nnx.split(run.model.encoder, nnx.Param, ...)
+    return graphdef, (run.state.params["encoder"], run.state.rest["encoder"])
+
+
+def _frozen_template_inputs(run: StageRun, layer: str) -> jax.Array:
+    """(m, h, w, c): the template views' inputs of encoder ``layer`` (the frozen part's)."""
+    graphdef, encoder_state = _encoder_parts(run)
+    images, _ = _template_arrays(run.data)
+    return jax.jit(lambda x: nnx.merge(graphdef, *encoder_state).layer_input(x, layer))(images)
 
 
 def _cached_features(run: StageRun, template_desc: jax.Array, pose_images: Dataset
                      ) -> feature_cache.CachedPoseFeatures:
     """The frozen encoder's maps of every pose image (``train.feature_cache``), from the
     workdir's cache when one was built from the same inputs."""
-    config, state = run.config, run.state
-    graphdef, _, _ = nnx.split(run.model.encoder, nnx.Param, ...)
-    encoder_state = (state.params["encoder"], state.rest["encoder"])
+    config = run.config
+    graphdef, encoder_state = _encoder_parts(run)
+    layer = finetune_encoder_from(config)
     digest, arrays = feature_cache.dataset_digest(pose_images)
     copies, dtype = int(config.pose.feature_cache_copies), str(config.pose.feature_cache_dtype)
     augment = _augment(config) if copies > 1 else None
+    flip_prob = _flip_prob(config) if copies > 1 else 0.0
     key = feature_cache.cache_key(encoder_state=encoder_state, template_desc=template_desc,
                                   data_digest=digest, image_size=int(config.data.image_size),
                                   copies=copies, augment=augment, seed=int(config.seed),
-                                  dtype=dtype)
-    encode = jax.jit(lambda x: nnx.merge(graphdef, *encoder_state)(x))
+                                  dtype=dtype, flip_prob=flip_prob, layer=layer)
+    if layer:  # the frozen layers' output, the trained layers' input
+        encode = jax.jit(lambda x: nnx.merge(graphdef, *encoder_state).layer_input(x, layer))
+    else:
+        encode = jax.jit(lambda x: nnx.merge(graphdef, *encoder_state)(x))
 
     def build():
         logging.info("stage 2: encoding %d images x %d copies for the frozen-encoder cache",
                      len(arrays["image"]), copies)
-        return {"features": feature_cache.encode_copies(
-                    encode, arrays["image"], copies=copies, augment=augment,
-                    seed=int(config.seed), dtype=dtype),
-                "angles": arrays["angles"]}
+        flips = (feature_cache.draw_flips(copies, len(arrays["angles"]), prob=flip_prob,
+                                          seed=int(config.seed)) if flip_prob > 0 else None)
+        features = feature_cache.encode_copies(encode, arrays["image"], copies=copies,
+                                               augment=augment, seed=int(config.seed),
+                                               dtype=dtype, flips=flips)
+        angles = (arrays["angles"] if flips is None
+                  else feature_cache.copy_angles(arrays["angles"], flips))
+        return {"features": features, "angles": angles}
 
     cache, built = feature_cache.load_or_build(run.workdir, key, build)
     if not built:
         logging.info("stage 2: frozen-encoder features read from the cache (key %s)", key)
     return feature_cache.CachedPoseFeatures(cache["features"], cache["angles"],
                                             batch_size=int(config.pose.batch_size),
-                                            seed=int(config.seed))
+                                            seed=int(config.seed),
+                                            name="query_inputs" if layer else "query_desc")
 
 
 def _uses_feature_cache(config: ml_collections.ConfigDict) -> bool:
@@ -323,14 +360,18 @@ def pose_stage(config: ml_collections.ConfigDict, encoder_state: TrainState) -> 
         nnx.update(pose_model.encoder, encoder_state.params, encoder_state.rest)
         return pose_model
 
-    finetune = bool(config.pose.finetune_encoder)
+    finetune, layer = bool(config.pose.finetune_encoder), finetune_encoder_from(config)
     bins = pose_bins(config)
     if _uses_feature_cache(config):
-        loss_fn = feature_cache.make_cached_pose_loss_fn(_pose_loss(config), bins)
+        loss_fn = feature_cache.make_cached_pose_loss_fn(_pose_loss(config), bins,
+                                                         finetune_from=layer)
+        shared = ("template_inputs", "template_keypoints") if layer else ("template_desc",)
     else:
         loss_fn = stage2.make_pose_loss_fn(_pose_loss(config), bins, finetune_encoder=finetune,
-                                           augment=_augment(config))
-    shared = ("template_images", "template_keypoints") if finetune else ("template_desc",)
+                                           augment=_augment(config),
+                                           flip_prob=_flip_prob(config), finetune_from=layer)
+        shared = (("template_images", "template_keypoints") if finetune or layer
+                  else ("template_desc",))
     return StageSpec(name="pose", section="pose", model=model, loss_fn=loss_fn,
                      batch_fn=_pose_batches, eval_fn=_pose_eval, best_metric="med_err",
                      replicated_keys=shared)
@@ -339,8 +380,10 @@ def pose_stage(config: ml_collections.ConfigDict, encoder_state: TrainState) -> 
 def _pose_batches(run: StageRun) -> BatchFn:
     config, dist = run.config, run.dist
     finetune, cached = bool(config.pose.finetune_encoder), _uses_feature_cache(config)
+    layer = finetune_encoder_from(config)
     t_images, t_keypoints = _template_arrays(run.data)
     frozen_desc = _frozen_template_desc(run)
+    t_inputs = _frozen_template_inputs(run, layer) if cached and layer else None
     pose_images = _pose_images(run)
     features: list[feature_cache.CachedPoseFeatures] = []  # built at the first step run
 
@@ -349,10 +392,13 @@ def _pose_batches(run: StageRun) -> BatchFn:
             if not features:
                 features.append(_cached_features(run, frozen_desc, pose_images))
             out = features[0].batch(step, dist.local_rows)
-            out["template_desc"] = frozen_desc
+            if layer:
+                out.update(template_inputs=t_inputs, template_keypoints=t_keypoints)
+            else:
+                out["template_desc"] = frozen_desc
             return out
         out = _pose_batch(pose_images, dist, config, step)
-        if finetune:
+        if finetune or layer:
             out.update(template_images=t_images, template_keypoints=t_keypoints)
         else:
             out["template_desc"] = frozen_desc
@@ -384,7 +430,8 @@ def baseline_stage(config: ml_collections.ConfigDict) -> StageSpec:
         return ViewpointBaseline(baseline_config(config), rngs=nnx.Rngs(int(config.seed)))
 
     loss_fn = stage2.make_baseline_loss_fn(_pose_loss(config), pose_bins(config),
-                                           augment=_augment(config))
+                                           augment=_augment(config),
+                                           flip_prob=_flip_prob(config))
     return StageSpec(name="baseline", section="pose", model=model, loss_fn=loss_fn,
                      batch_fn=_baseline_batches, eval_fn=_baseline_eval,
                      best_metric="med_err")

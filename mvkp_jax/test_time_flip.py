@@ -50,10 +50,15 @@ def mirror_permutation(bins: AngleBins, sign: float) -> np.ndarray:
     return index
 
 
+def mirror_logits_permutations(bins: PoseBins) -> dict[str, np.ndarray]:
+    """Each head's ``mirror_permutation`` (raises ``ValueError`` for a non-symmetric one)."""
+    return {name: mirror_permutation(b, sign) for name, b, sign in zip(HEADS, bins, MIRROR_SIGNS)}
+
+
 def mirror_logits(logits: Mapping[str, jax.Array], bins: PoseBins) -> dict[str, jax.Array]:
     """Heads' logits (B, n_head) of an image -> those of the mirrored pose (bins permuted)."""
-    return {name: jnp.asarray(logits[name])[:, mirror_permutation(b, sign)]
-            for name, b, sign in zip(HEADS, bins, MIRROR_SIGNS)}
+    return {name: jnp.asarray(logits[name])[:, perm]
+            for name, perm in mirror_logits_permutations(bins).items()}
 
 
 def flip_averaged_logits(logits: Mapping[str, jax.Array],

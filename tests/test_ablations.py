@@ -18,6 +18,9 @@ def test_variants_cover_the_papers_ablations():
     assert all(shares for _, _, shares in views)  # stage 1 does not depend on m
     branch = ablations.variants("query_branch")
     assert [o["model.pose.use_query_branch"] for _, o, _ in branch] == [True, False]
+    flip = ablations.variants("flip")
+    assert [(o["data.augment.flip_prob"], shared) for _, o, shared in flip] == [(0.0, True),
+                                                                                (0.5, True)]
     assert [o["data.regime"] for _, o, _ in ablations.variants("regime")] == ["N", "D"]
     assert [o["method"] for _, o, _ in ablations.variants("baseline")] == ["method", "baseline"]
     with pytest.raises(ValueError, match="views"):

@@ -19,6 +19,7 @@ from flax import nnx
 
 from experiments.configs import smoke
 from mvkp_jax import pipeline
+from mvkp_jax.config_schema import legacy_value
 from mvkp_jax.data import sources, synthetic
 from mvkp_jax.errors import ConfigError, DirectoryNotOwnedError, WorkdirInUseError
 from mvkp_jax.train import config_checks
@@ -158,6 +159,25 @@ def test_fields_documented_as_safe_may_change(tmp_path):
     # Stage 1 may not grow once stage 2 started from its old encoder.
     (workdir / "checkpoints" / "pose").mkdir(parents=True)
     with pytest.raises(ConfigError, match="descriptor.steps: 4 -> 40 .stage 2 has started"):
+        config_checks.check_resume(config, workdir)
+
+
+def test_a_workdir_older_than_a_field_resumes_only_at_its_legacy_value(tmp_path):
+    old = smoke.get_config()
+    del old.pose["test_time_flip"]  # as a workdir written before the option existed
+    del old.data.augment["flip_prob"]
+    workdir = _stored_workdir(tmp_path, old)
+    config = smoke.get_config()
+    config.pose.test_time_flip, config.data.augment.flip_prob = False, 0.0
+    config_checks.check_resume(config, workdir)  # what the code read in their absence
+    for path, value in config_checks.LEGACY_DEFAULTS.items():
+        assert path in config_checks.flatten(config_checks.as_json(config))  # real fields
+        assert legacy_value(old, path) == value  # what the code reads from the old config
+    config.pose.test_time_flip = True
+    with pytest.raises(ConfigError, match=r"pose.test_time_flip: '<absent>' -> True"):
+        config_checks.check_resume(config, workdir)
+    config.pose.test_time_flip, config.data.augment.flip_prob = False, 0.5
+    with pytest.raises(ConfigError, match=r"data.augment.flip_prob: '<absent>' -> 0.5"):
         config_checks.check_resume(config, workdir)
 
 

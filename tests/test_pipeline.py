@@ -5,6 +5,7 @@ import shutil
 from pathlib import Path
 
 import cv2
+import jax
 import numpy as np
 import pytest
 from flax import nnx
@@ -15,6 +16,7 @@ from mvkp_jax import losses, pipeline
 from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.sources import prepare_data
 from mvkp_jax.evaluation import load_predictions
+from mvkp_jax.experiment import restore_model
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.metrics import pose_errors_deg
 from mvkp_jax.model_config import encoder_config, pose_bins, pose_model_config
@@ -206,3 +208,26 @@ def test_stage_2_seeds_change_the_result_and_the_same_seed_reproduces_it(trained
         predictions[name] = load_predictions(run)["predicted"]
     np.testing.assert_array_equal(predictions["seed1"], predictions["seed1_again"])
     assert not np.allclose(predictions["seed1"], reference)
+
+
+def test_stage_2_fine_tunes_only_the_layers_from_finetune_encoder_from(trained, tmp_path):
+    """A frozen encoder with its head trained on cached inputs (and the mirror flip): the
+    layers below the head keep stage 1's values, the head moves, and the model predicts."""
+    config, workdir, _ = trained
+    run = tmp_path / "head"
+    shutil.copytree(workdir / "checkpoints" / "descriptor", run / "checkpoints" / "descriptor")
+    partial = config.copy_and_resolve_references()
+    partial.data.root = str(workdir / "data" / config.category)
+    partial.pose.finetune_encoder, partial.pose.finetune_encoder_from = False, "head"
+    partial.pose.feature_cache, partial.pose.feature_cache_copies = True, 2
+    partial.data.augment.flip_prob = 0.5
+    report = pipeline.train_and_evaluate(partial, run)
+    assert np.isfinite(report["per_class"]["chair"]["med_err"])
+    assert len(list((run / "cache").glob("stage2_features_*.npz"))) == 1
+    _, stage1_encoder, _ = restore_model(run, "descriptor")
+    _, pose_model, _ = restore_model(run, "pose")
+    before = nnx.to_pure_dict(nnx.state(stage1_encoder, nnx.Param))
+    after = nnx.to_pure_dict(nnx.state(pose_model.encoder, nnx.Param))
+    for layer in set(before) - {"head"}:
+        jax.tree.map(np.testing.assert_array_equal, after[layer], before[layer])
+    assert not np.allclose(after["head"]["kernel"], before["head"]["kernel"])

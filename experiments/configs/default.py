@@ -53,6 +53,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.data.augment.color_range = (0.8, 1.2)
     c.data.augment.resize_prob = 0.4
     c.data.augment.resize_fractions = (0.25, 0.5)  # 224 -> 56 or 112 in the authors' code
+    # Stage 2 and the baseline: mirror an example left-right with this probability, its label
+    # with it (mvkp_jax.train.augment; not in the authors' recipe). 0: off. Measured on the
+    # quick recipe (2 stage-2 seeds, 2,000 test chairs, paired): Acc_pi/6 +0.047 [+0.009,
+    # +0.087], MedErr -13.1 [-23.9, -1.7] deg (RESULTS.md, "Mirror flip in training"); the
+    # demo's one paired draw (304 chairs): -0.026 [-0.082, +0.030], MedErr +16.
+    c.data.augment.flip_prob = 0.5
 
     c.model = ml_collections.ConfigDict()
     c.model.num_views = 3
@@ -125,6 +131,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # the clean image and K - 1 augmented draws) and train the pose network on the cached
     # maps (mvkp_jax.train.feature_cache). False: encode every step, as before.
     c.pose.feature_cache = True
+    # With the encoder frozen: fine-tune its layers from this one on (an ENCODER_LAYERS name,
+    # e.g. "head" or "inception4a"; the cache then holds that layer's input). "": none.
+    c.pose.finetune_encoder_from = ""
     c.pose.feature_cache_copies = 2
     c.pose.feature_cache_dtype = "float16"  # float16 | bfloat16 | float32
     c.pose.eval_every = 500

@@ -34,5 +34,6 @@ def get_config(arg=None):
     c.pose.finetune_encoder = False
     c.pose.decode = "argmax"
     c.pose.test_time_flip = False  # the authors predict from the image alone
+    c.data.augment.flip_prob = 0.0  # nor did they train on mirrored images
     c.checkpoint.every = 2000
     return default.finish(c, arg)

@@ -27,6 +27,12 @@ rate 3e-3, 8 cached copies and 6,000 training images each moved validation Acc_p
 0.025 from 0.375, every paired interval containing 0. What came near the target (0.495) took
 96 px, 3,000 steps at batch 32: about 4.5x this stage 2, more than 2 cores give in 15 minutes.
 
+Since session 11 stage 2 trains with the mirror flip (``data.augment.flip_prob = 0.5``, from
+``default``). The demo rerun with it, paired against session 10's on the same stage 1 and 304
+test chairs: Acc_pi/6 0.424 -> 0.398 (-0.026 [-0.082, +0.030]), MedErr 40.9 -> 56.9; the flip
+ablation's two seeds at 2,000 test chairs gave +0.022 and +0.072 (RESULTS.md, "The demo with
+the mirror flip in training").
+
 Since session 10 the demo predicts with the test-time flip (``pose.test_time_flip``, from
 ``default``); the figures above were measured before it. On five session-8 models of this
 recipe at n = 5,000 it added 0.018 to 0.041 to test Acc_pi/6 (RESULTS.md, "Test-time flip").

@@ -37,6 +37,11 @@ from mvkp_jax.models.layers import ConvBN, Inception, conv_bn_same, max_pool, po
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
+# The encoder's layers in forward order (each with the pooling that follows it). Stage 2 may
+# fine-tune a top part of them, from one layer on (``pose.finetune_encoder_from``).
+ENCODER_LAYERS = ("conv1", "conv2", "conv3", "inception3a", "inception3b", "inception4a",
+                  "head")
+
 # torchvision GoogLeNet Inception arguments (in_ch is derived): c1, c3r, c3, c5r, c5, pool_proj.
 _INCEPTION_3A = (64, 96, 128, 16, 32, 32)
 _INCEPTION_3B = (128, 128, 192, 32, 96, 64)
@@ -143,6 +148,35 @@ class DescriptorEncoder(nnx.Module):
             return images * 2.0 - 1.0
         return (images - jnp.asarray(IMAGENET_MEAN)) / jnp.asarray(IMAGENET_STD)
 
+    def _layer(self, name: str, x: jax.Array, train: bool) -> jax.Array:
+        """One entry of ``ENCODER_LAYERS`` (and its pooling) on its input ``x``."""
+        if name == "conv1":
+            return max_pool(self.conv1(x, train=train), 3, 2, padding=1)
+        if name == "conv3":
+            return max_pool(self.conv3(x, train=train), 3, 1, padding=1, ceil_mode=True)
+        if name == "inception3b":
+            return max_pool(self.inception3b(x, train=train), 3, 1, padding=1, ceil_mode=True)
+        if name == "head":
+            return l2_normalize(self.head(x), self.config.eps)
+        return getattr(self, name)(x, train=train)
+
+    def layer_input(self, images: jax.Array, layer: str, *, train: bool = False) -> jax.Array:
+        """The input of ``layer`` (an ``ENCODER_LAYERS`` name): the layers below it on
+        ``images`` (B, H, W, 3) in [0, 1]. ``layer_input(x, "head")`` is ``features(x)``."""
+        stop = _layer_index(layer)
+        check_images(images)
+        x = self.normalize_input(images.astype(jnp.float32))
+        for name in ENCODER_LAYERS[:stop]:
+            x = self._layer(name, x, train)
+        return x
+
+    def from_layer(self, x: jax.Array, layer: str, *, train: bool = False) -> jax.Array:
+        """Unit-norm descriptors from ``layer_input(images, layer)``: ``layer`` and those
+        above it. ``from_layer(layer_input(images, L), L)`` equals ``self(images)``."""
+        for name in ENCODER_LAYERS[_layer_index(layer):]:
+            x = self._layer(name, x, train)
+        return x
+
     def features(self, images: jax.Array, *, train: bool = False) -> jax.Array:
         """inception_4a features before the head.
 
@@ -151,14 +185,7 @@ class DescriptorEncoder(nnx.Module):
         Returns:
           (B, output_size(H), output_size(W), feature_dim) (feature_dim = 512 at width 1).
         """
-        check_images(images)
-        x = self.normalize_input(images.astype(jnp.float32))
-        x = max_pool(self.conv1(x, train=train), 3, 2, padding=1)
-        x = self.conv3(self.conv2(x, train=train), train=train)
-        x = max_pool(x, 3, 1, padding=1, ceil_mode=True)
-        x = self.inception3b(self.inception3a(x, train=train), train=train)
-        x = max_pool(x, 3, 1, padding=1, ceil_mode=True)
-        return self.inception4a(x, train=train)
+        return self.layer_input(images, "head", train=train)
 
     def __call__(self, images: jax.Array, *, train: bool = False) -> jax.Array:
         """Unit-norm descriptors.
@@ -169,7 +196,13 @@ class DescriptorEncoder(nnx.Module):
         Returns:
           (B, output_size(H), output_size(W), descriptor_dim), unit L2 norm over channels.
         """
-        return l2_normalize(self.head(self.features(images, train=train)), self.config.eps)
+        return self.from_layer(self.features(images, train=train), "head", train=train)
+
+
+def _layer_index(layer: str) -> int:
+    if layer not in ENCODER_LAYERS:
+        raise ValueError(f"unknown encoder layer {layer!r}; valid: {ENCODER_LAYERS}")
+    return ENCODER_LAYERS.index(layer)
 
 
 def cell_centres(n_cells: int) -> np.ndarray:

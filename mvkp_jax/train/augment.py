@@ -5,6 +5,12 @@ drawn from U(color_range). Down-up resizing: with probability ``resize_prob`` th
 resized down to one of ``resize_fractions`` of its size and back (the authors: 224 -> 56 or
 112 -> 224), which imitates low-resolution real crops. Geometry is unchanged, so keypoints
 need no update.
+
+Mirror flip (stage 2 and the baseline only, ``data.augment.flip_prob``): with probability
+``flip_prob`` an image is mirrored left-right and its pose label becomes
+``geometry.mirror_angles`` of it, (-azimuth, elevation, -tilt), the pose at which a left-right
+symmetric object shows that mirror image. Stage 1 is not flipped: its point pairs would need
+the left-right permutation of every supervised point, which the surface correspondences lack.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
+
+from mvkp_jax.geometry import MIRROR_SIGNS
 
 
 def color_scale(key: jax.Array, images: jax.Array, *, prob: float,
@@ -50,3 +58,23 @@ def augment_images(key: jax.Array, images: jax.Array, *, color_prob: float,
     k1, k2 = jax.random.split(key)
     images = color_scale(k1, images, prob=color_prob, value_range=color_range)
     return down_up_resize(k2, images, prob=resize_prob, fractions=resize_fractions)
+
+
+def mirror_pose_labels(angles: jax.Array) -> jax.Array:
+    """(B, 3) degrees -> the mirrored image's pose (``geometry.mirror_angles``, in jnp)."""
+    out = angles * jnp.asarray(MIRROR_SIGNS, angles.dtype)
+    azimuth = jnp.mod(out[:, 0], 360.0)
+    azimuth = jnp.where(azimuth >= 360.0, 0.0, azimuth)  # mod(-tiny, 360) rounds to 360
+    return out.at[:, 0].set(azimuth)
+
+
+def random_mirror(key: jax.Array, images: jax.Array, angles: jax.Array, *, prob: float
+                  ) -> tuple[jax.Array, jax.Array]:
+    """Each (image (H, W, C), angles (3,)) of a batch mirrored left-right with probability
+    ``prob``: pixel column u -> W - 1 - u and the label by ``mirror_pose_labels``.
+
+    images (B, H, W, C), angles (B, 3) degrees -> both, same shapes.
+    """
+    flip = jax.random.bernoulli(key, prob, (images.shape[0],))
+    images = jnp.where(flip[:, None, None, None], images[:, :, ::-1], images)
+    return images, jnp.where(flip[:, None], mirror_pose_labels(angles), angles)

@@ -2,10 +2,12 @@
 it may resume a workdir made with another (stored) config.
 
 A resumed run may change only ``RESUMABLE_FIELDS`` (how often it logs, evaluates and
-checkpoints) and may extend ``GROWABLE_FIELDS`` (the step counts; a larger count continues
-the run, with the learning-rate schedule stretched to the new length from the resumed step
-on). Stage 1 may only grow while stage 2 has not started, since stage 2 starts from stage 1's
-final encoder. Every other difference needs a new workdir.
+checkpoints), may set a field its stored config predates to the value the code reads in its
+absence (``config_schema.LEGACY_DEFAULTS``), and may extend ``GROWABLE_FIELDS`` (the step
+counts; a larger count continues the run, with the learning-rate schedule stretched to the
+new length from the resumed step on). Stage 1 may only grow while stage 2 has not started,
+since stage 2 starts from stage 1's final encoder. Every other difference needs a new
+workdir.
 """
 
 from __future__ import annotations
@@ -18,13 +20,16 @@ import ml_collections
 
 from mvkp_jax import workdir as wd
 from mvkp_jax.config_schema import (  # noqa: F401 - re-exported: the checks' one import
+    LEGACY_DEFAULTS,
     OPEN_SECTIONS,
     as_json,
     check_known_fields,
     default_schema,
     flatten,
+    legacy_value,
 )
 from mvkp_jax.errors import ConfigError
+from mvkp_jax.model_config import finetune_encoder_from
 
 METHODS = ("method", "baseline")
 REGIMES = ("N", "D")
@@ -33,6 +38,8 @@ ENCODER_STRIDE_MULTIPLE = 16  # the encoder's pooling chain needs image_size % 1
 RESUMABLE_FIELDS = ("progress", "log_every", "tensorboard", "checkpoint.every",
                     "checkpoint.keep", "descriptor.eval_every", "pose.eval_every")
 GROWABLE_FIELDS = ("descriptor.steps", "pose.steps")
+
+
 def _int(config, path: str, minimum: int, why: str = "") -> str | None:
     value = config
     for key in path.split("."):
@@ -58,6 +65,13 @@ def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -
     if isinstance(gap, bool) or not isinstance(gap, int | float) or not gap > 0:
         problems.append(f"descriptor.pair_max_azimuth_gap must be a number of degrees > 0 "
                         f"(180: any render); got {gap!r}")
+    flip = legacy_value(config, "data.augment.flip_prob")
+    if isinstance(flip, bool) or not isinstance(flip, int | float) or not 0 <= flip <= 1:
+        problems.append(f"data.augment.flip_prob must be a probability in [0, 1]; got {flip!r}")
+    try:
+        finetune_encoder_from(config)
+    except ConfigError as err:
+        problems.append(str(err))
     if config.data.source == "synthetic":
         problems += [_int(config, f"data.num_{split}", 1) for split in ("train", "val", "test")]
     size = config.data.image_size
@@ -93,6 +107,8 @@ def resume_differences(stored: Mapping[str, Any], config: ml_collections.ConfigD
     for path in sorted(set(old) | set(new)):
         a, b = old.get(path, missing), new.get(path, missing)
         if a == b or path in RESUMABLE_FIELDS:
+            continue
+        if a is missing and path in LEGACY_DEFAULTS and b == LEGACY_DEFAULTS[path]:
             continue
         if path in GROWABLE_FIELDS and isinstance(a, int) and isinstance(b, int) and b > a:
             pose_started = wd.stage_dir(workdir, "pose").exists()

@@ -7,6 +7,8 @@ import ml_collections
 import optax
 from flax import nnx
 
+from mvkp_jax.model_config import finetune_encoder_from
+from mvkp_jax.models.encoder import ENCODER_LAYERS
 from mvkp_jax.train.optim import make_optimizer
 from mvkp_jax.train.state import TrainState, create_train_state, with_frozen
 
@@ -32,9 +34,20 @@ def make_stage_optimizer(config: ml_collections.ConfigDict, stage: str, params
                         steps=stage_steps(config, stage), schedule=section.schedule,
                         schedule_kwargs=section.get("schedule_kwargs", None) or {},
                         weight_decay=float(section.weight_decay))
-    if stage == "pose" and not config.pose.finetune_encoder:
-        tx = with_frozen(tx, params, ("encoder",))
+    if stage == "pose":
+        tx = with_frozen(tx, params, frozen_encoder_prefixes(config))
     return tx
+
+
+def frozen_encoder_prefixes(config: ml_collections.ConfigDict) -> tuple[str, ...]:
+    """The parameter paths stage 2 never updates: the whole encoder when it is frozen, the
+    layers below ``pose.finetune_encoder_from`` when that is set, none when fine-tuned."""
+    if config.pose.finetune_encoder:
+        return ()
+    start = finetune_encoder_from(config)
+    if not start:
+        return ("encoder",)
+    return tuple(f"encoder.{name}" for name in ENCODER_LAYERS[:ENCODER_LAYERS.index(start)])
 
 
 def stage_train_state(config: ml_collections.ConfigDict, model: nnx.Module, stage: str

@@ -19,26 +19,46 @@ from flax import nnx
 from mvkp_jax import correspondence
 from mvkp_jax.geometry import PoseBins
 from mvkp_jax.losses.pose import PoseLossFn
-from mvkp_jax.train.augment import augment_images
+from mvkp_jax.train.augment import augment_images, random_mirror
+
+
+def _augmented(key: jax.Array, batch: Mapping[str, jax.Array],
+               augment: Mapping[str, Any] | None, flip_prob: float
+               ) -> tuple[jax.Array, jax.Array]:
+    """The batch's (images, angles) after the mirror flip and ``augment_images``."""
+    images, angles = batch["image"], batch["angles"]
+    if flip_prob > 0:  # its own key, so runs without the flip keep their augmentation draws
+        k_flip, key = jax.random.split(key)
+        images, angles = random_mirror(k_flip, images, angles, prob=flip_prob)
+    if augment:
+        images = augment_images(key, images, **augment)
+    return images, angles
 
 
 def make_pose_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *, finetune_encoder: bool,
-                      augment: Mapping[str, Any] | None = None
-                      ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
+                      augment: Mapping[str, Any] | None = None, flip_prob: float = 0.0,
+                      finetune_from: str = "") -> Callable[[nnx.Module, dict, jax.Array], tuple]:
     """``loss_fn(model, batch, key)`` for a ``CorrespondencePoseModel``.
 
-    ``pose_loss_fn(logits, angles, bins) -> (loss, aux)`` (e.g. ``losses.get_pose_loss``).
+    ``pose_loss_fn(logits, angles, bins) -> (loss, aux)`` (e.g. ``losses.get_pose_loss``);
+    ``flip_prob``: probability of mirroring an example, label included (``train.augment``).
+    ``finetune_from`` (an ``ENCODER_LAYERS`` name, with ``finetune_encoder=False``): train
+    the encoder from that layer on, on top of the frozen layers below it; the batch then
+    holds the template images and keypoints, as for ``finetune_encoder``.
     """
 
     def loss_fn(model, batch, key):
         k_aug, k_drop = jax.random.split(key)
-        images = batch["image"]
-        if augment:
-            images = augment_images(k_aug, images, **augment)
-        if finetune_encoder:
+        images, angles = _augmented(k_aug, batch, augment, flip_prob)
+        if finetune_encoder or finetune_from:
             b = images.shape[0]
-            desc = model.encoder(jnp.concatenate([images, batch["template_images"]]),
-                                 train=True)
+            both = jnp.concatenate([images, batch["template_images"]])
+            if finetune_encoder:
+                desc = model.encoder(both, train=True)
+            else:
+                below = jax.lax.stop_gradient(
+                    model.encoder.layer_input(both, finetune_from, train=False))
+                desc = model.encoder.from_layer(below, finetune_from, train=True)
             query_desc = desc[:b]
             template_desc = correspondence.template_keypoint_descriptors(
                 desc[b:], batch["template_keypoints"], stride=model.encoder.stride)
@@ -47,21 +67,19 @@ def make_pose_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *, finetune_enco
             template_desc = batch["template_desc"]
         logits = model.pose_logits(query_desc, template_desc, batch.get("template_mask"),
                                    train=True, key=k_drop)
-        return pose_loss_fn(logits, batch["angles"], bins)
+        return pose_loss_fn(logits, angles, bins)
 
     return loss_fn
 
 
 def make_baseline_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *,
-                          augment: Mapping[str, Any] | None = None
+                          augment: Mapping[str, Any] | None = None, flip_prob: float = 0.0
                           ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
     """``loss_fn(model, batch, key)`` for a ``ViewpointBaseline`` (encoder trained too)."""
 
     def loss_fn(model, batch, key):
         k_aug, k_drop = jax.random.split(key)
-        images = batch["image"]
-        if augment:
-            images = augment_images(k_aug, images, **augment)
-        return pose_loss_fn(model(images, train=True, key=k_drop), batch["angles"], bins)
+        images, angles = _augmented(k_aug, batch, augment, flip_prob)
+        return pose_loss_fn(model(images, train=True, key=k_drop), angles, bins)
 
     return loss_fn

@@ -76,11 +76,14 @@ def make_train_step(*, graphdef: nnx.GraphDef, tx: optax.GradientTransformation,
 
 
 def freeze_mask(params: Any, frozen_prefixes: tuple[str, ...]) -> Any:
-    """Labels 'frozen' / 'train' for ``optax.multi_transform`` by top-level attribute name."""
+    """Labels 'frozen' / 'train' for ``optax.multi_transform``: a parameter is frozen when
+    its attribute path starts with one of the dotted ``frozen_prefixes`` ("encoder",
+    "encoder.conv1")."""
+    prefixes = [tuple(p.split(".")) for p in frozen_prefixes]
 
     def label(path, _):
-        head = getattr(path[0], "key", getattr(path[0], "name", str(path[0])))
-        return "frozen" if str(head) in frozen_prefixes else "train"
+        names = tuple(str(getattr(k, "key", getattr(k, "name", k))) for k in path)
+        return "frozen" if any(names[:len(p)] == p for p in prefixes) else "train"
 
     return jax.tree_util.tree_map_with_path(label, params)
 
