@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,8 @@ from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
 from mvkp_jax import correspondence as corr
 
 M_VIEWS, N_KEYPOINTS = 3, 10
+# Longer than OpenBLAS's busy-wait after a call (2^28 cycles by default, ~0.1 s).
+BLAS_SPIN_PAUSE_S = 0.5
 TORCH_SCRIPT = Path(__file__).resolve().parent / "peers" / "correspondence_torch.py"
 
 
@@ -242,17 +245,24 @@ def main() -> None:
 
     for _ in range(rounds):
         rates.append(gemm_rate_flops())
+        # JAX first, NumPy after, then a pause: NumPy's OpenBLAS worker threads keep spinning
+        # on both cores for a while after each call, and timed before a JAX case they made it
+        # up to 1.4x slower (measured in session 12: B=8 56x56 d=64, 2.06 -> 1.52 ms).
+        jax_outputs = []
         for i, (q, kd) in enumerate(inputs):
             c_us, us, out_jax = time_jax(q, kd, temperature, **timing)
             compile_us.setdefault(i, c_us)
             keep(i, "jax", us)
             keep(i, "jax_reference", time_jax(q, kd, temperature, reference=True, **timing)[1])
+            jax_outputs.append(out_jax)
+        for i, (q, kd) in enumerate(inputs):   # the float64 checks use OpenBLAS too
             keep(i, "numpy", median_us(
                 lambda: correspondence_maps_numpy(q, kd, temperature=temperature), **timing))
             ref = reference64(q, kd, temperature)
-            np.testing.assert_allclose(out_jax, ref, atol=1e-5, err_msg=f"jax {cases[i]}")
+            np.testing.assert_allclose(jax_outputs[i], ref, atol=1e-5, err_msg=f"jax {cases[i]}")
             np.testing.assert_allclose(correspondence_maps_numpy(q, kd, temperature=temperature),
                                        ref, atol=1e-5, err_msg=f"numpy {cases[i]}")
+        time.sleep(BLAS_SPIN_PAUSE_S)
         if use_torch:
             feeds = {}
             for i, (q, kd) in enumerate(inputs):
