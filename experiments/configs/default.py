@@ -55,9 +55,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.data.augment.resize_fractions = (0.25, 0.5)  # 224 -> 56 or 112 in the authors' code
     # Stage 2 and the baseline: mirror an example left-right with this probability, its label
     # with it (mvkp_jax.train.augment; not in the authors' recipe). 0: off. Measured on the
-    # quick recipe (2 stage-2 seeds, 2,000 test chairs, paired): Acc_pi/6 +0.047 [+0.009,
-    # +0.087], MedErr -13.1 [-23.9, -1.7] deg (RESULTS.md, "Mirror flip in training"); the
-    # demo's one paired draw (304 chairs): -0.026 [-0.082, +0.030], MedErr +16.
+    # quick recipe (3 stage-2 seeds, 2,000 test chairs, paired): in-family Acc_pi/6 +0.031
+    # [-0.063, +0.124] (not established); appearance-shifted split +0.081 [+0.002, +0.160],
+    # positive in every seed; held-out styles not helped (RESULTS.md, "Mirror flip in
+    # training"). Kept on for the appearance shift that real photographs are.
     c.data.augment.flip_prob = 0.5
 
     c.model = ml_collections.ConfigDict()

@@ -30,8 +30,10 @@ rate 3e-3, 8 cached copies and 6,000 training images each moved validation Acc_p
 Since session 11 stage 2 trains with the mirror flip (``data.augment.flip_prob = 0.5``, from
 ``default``). The demo rerun with it, paired against session 10's on the same stage 1 and 304
 test chairs: Acc_pi/6 0.424 -> 0.398 (-0.026 [-0.082, +0.030]), MedErr 40.9 -> 56.9; the flip
-ablation's two seeds at 2,000 test chairs gave +0.022 and +0.072 (RESULTS.md, "The demo with
-the mirror flip in training").
+ablation's three seeds at 2,000 test chairs gave +0.022, +0.072 and -0.002 (RESULTS.md, "The
+demo with the mirror flip in training", "Mirror flip in training"). Session 12, a fresh clone
+and ``make demo`` on a quiet machine: 12 min 38 s in all, test Acc_pi/6 0.418 [0.365, 0.470],
+MedErr 43.1, ECE 0.059 (RESULTS.md, "The demo on a fresh clone, quiet").
 
 Since session 10 the demo predicts with the test-time flip (``pose.test_time_flip``, from
 ``default``); the figures above were measured before it. On five session-8 models of this
