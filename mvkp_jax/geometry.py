@@ -21,7 +21,7 @@ Geodesic distances between poses do not depend on which of the two frames is use
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -101,7 +101,7 @@ def angles_from_rotation(rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray, n
     c = np.where(degenerate, 0.0, c)
     t = np.where(degenerate, np.arctan2(r[..., 1, 0], r[..., 0, 0]), t)
     elevation = 90.0 - np.rad2deg(beta)
-    azimuth = _wrap_azimuth(-np.rad2deg(c))
+    azimuth = wrap_azimuth(-np.rad2deg(c))
     tilt = wrap_degrees(np.rad2deg(t))
     return azimuth, elevation, tilt
 
@@ -119,14 +119,14 @@ def mirror_angles(angles: ArrayLike) -> np.ndarray:
     if a.shape[-1:] != (3,):
         raise ValueError(f"angles must have shape (..., 3); got {a.shape}")
     out = a * np.asarray(MIRROR_SIGNS)
-    out[..., 0] = _wrap_azimuth(out[..., 0])
+    out[..., 0] = wrap_azimuth(out[..., 0])
     return out
 
 
-def _wrap_azimuth(azimuth: np.ndarray) -> np.ndarray:
-    """Degrees into [0, 360)."""
-    a = np.mod(azimuth, 360.0)
-    return np.where(a >= 360.0, 0.0, a)  # np.mod(-tiny, 360) rounds to 360
+def wrap_azimuth(azimuth: ArrayLike, xp: Any = np) -> Any:
+    """Degrees into [0, 360), with ``xp`` NumPy or ``jax.numpy`` (traceable under jit)."""
+    a = xp.mod(azimuth, 360.0)
+    return xp.where(a >= 360.0, 0.0, a)  # mod(-tiny, 360) rounds to 360
 
 
 def wrap_degrees(angle: ArrayLike) -> np.ndarray:

@@ -20,7 +20,7 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 
-from mvkp_jax.geometry import MIRROR_SIGNS
+from mvkp_jax.geometry import MIRROR_SIGNS, wrap_azimuth
 
 
 def color_scale(key: jax.Array, images: jax.Array, *, prob: float,
@@ -63,9 +63,7 @@ def augment_images(key: jax.Array, images: jax.Array, *, color_prob: float,
 def mirror_pose_labels(angles: jax.Array) -> jax.Array:
     """(B, 3) degrees -> the mirrored image's pose (``geometry.mirror_angles``, in jnp)."""
     out = angles * jnp.asarray(MIRROR_SIGNS, angles.dtype)
-    azimuth = jnp.mod(out[:, 0], 360.0)
-    azimuth = jnp.where(azimuth >= 360.0, 0.0, azimuth)  # mod(-tiny, 360) rounds to 360
-    return out.at[:, 0].set(azimuth)
+    return out.at[:, 0].set(wrap_azimuth(out[:, 0], jnp))
 
 
 def random_mirror(key: jax.Array, images: jax.Array, angles: jax.Array, *, prob: float

@@ -39,12 +39,13 @@ import numpy as np
 from absl import logging
 from flax import nnx
 
-from mvkp_jax import atomic, correspondence
+from mvkp_jax import atomic
 from mvkp_jax import workdir as wd
 from mvkp_jax.batching import map_batches
 from mvkp_jax.data.sampling import Dataset, indices_for_step
 from mvkp_jax.geometry import mirror_angles
 from mvkp_jax.train.augment import augment_images
+from mvkp_jax.train.pose import encode_with_templates
 
 DTYPES = {"float16": np.float16, "bfloat16": jnp.bfloat16, "float32": np.float32}
 
@@ -174,13 +175,11 @@ def make_cached_pose_loss_fn(pose_loss_fn: Callable[..., tuple], bins, *,
 
     def loss_fn(model, batch, key):
         if finetune_from:
-            b = batch["query_inputs"].shape[0]
-            both = jnp.concatenate([batch["query_inputs"].astype(jnp.float32),
-                                    batch["template_inputs"].astype(jnp.float32)])
-            desc = model.encoder.from_layer(both, finetune_from, train=True)
-            query_desc = desc[:b]
-            template_desc = correspondence.template_keypoint_descriptors(
-                desc[b:], batch["template_keypoints"], stride=model.encoder.stride)
+            query_desc, template_desc = encode_with_templates(
+                lambda x: model.encoder.from_layer(x, finetune_from, train=True),
+                batch["query_inputs"].astype(jnp.float32),
+                batch["template_inputs"].astype(jnp.float32), batch["template_keypoints"],
+                stride=model.encoder.stride)
         else:
             query_desc = batch["query_desc"].astype(jnp.float32)
             template_desc = batch["template_desc"]

@@ -35,6 +35,18 @@ def _augmented(key: jax.Array, batch: Mapping[str, jax.Array],
     return images, angles
 
 
+def encode_with_templates(encode: Callable[[jax.Array], jax.Array], queries: jax.Array,
+                          templates: jax.Array, template_keypoints: jax.Array, *, stride: int
+                          ) -> tuple[jax.Array, jax.Array]:
+    """Queries (B, ...) and the m template views (m, ...) through ``encode`` in one call (one
+    batch for the trained BatchNorm layers) -> (query maps (B, h, w, d), the templates'
+    keypoint descriptors (m, N, d) at ``template_keypoints`` (m, N, 2))."""
+    b = queries.shape[0]
+    desc = encode(jnp.concatenate([queries, templates]))
+    return desc[:b], correspondence.template_keypoint_descriptors(
+        desc[b:], template_keypoints, stride=stride)
+
+
 def make_pose_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *, finetune_encoder: bool,
                       augment: Mapping[str, Any] | None = None, flip_prob: float = 0.0,
                       finetune_from: str = "") -> Callable[[nnx.Module, dict, jax.Array], tuple]:
@@ -51,17 +63,16 @@ def make_pose_loss_fn(pose_loss_fn: PoseLossFn, bins: PoseBins, *, finetune_enco
         k_aug, k_drop = jax.random.split(key)
         images, angles = _augmented(k_aug, batch, augment, flip_prob)
         if finetune_encoder or finetune_from:
-            b = images.shape[0]
-            both = jnp.concatenate([images, batch["template_images"]])
-            if finetune_encoder:
-                desc = model.encoder(both, train=True)
-            else:
+            def encode(x):
+                if finetune_encoder:
+                    return model.encoder(x, train=True)
                 below = jax.lax.stop_gradient(
-                    model.encoder.layer_input(both, finetune_from, train=False))
-                desc = model.encoder.from_layer(below, finetune_from, train=True)
-            query_desc = desc[:b]
-            template_desc = correspondence.template_keypoint_descriptors(
-                desc[b:], batch["template_keypoints"], stride=model.encoder.stride)
+                    model.encoder.layer_input(x, finetune_from, train=False))
+                return model.encoder.from_layer(below, finetune_from, train=True)
+
+            query_desc, template_desc = encode_with_templates(
+                encode, images, batch["template_images"], batch["template_keypoints"],
+                stride=model.encoder.stride)
         else:
             query_desc = jax.lax.stop_gradient(model.encoder(images, train=False))
             template_desc = batch["template_desc"]
