@@ -103,3 +103,36 @@ def guard(main: Callable[[list[str]], object]) -> Callable[[list[str]], object]:
 def run(main: Callable[[list[str]], object]) -> None:
     """``absl.app.run`` with one-line user errors (module docstring)."""
     app.run(guard(main), flags_parser=parse_flags)
+
+
+def table_outputs(output: str, overwrite: bool) -> tuple[Path, Path]:
+    """The markdown ``output`` of a table-writing tool and its ``.json`` twin, refused
+    (``app.UsageError``) when not ``.md`` or, without ``overwrite``, when either exists."""
+    md = Path(output)
+    outputs = (md, md.with_suffix(".json"))
+    if md.suffix != ".md":
+        raise app.UsageError(f"--output must end in .md; got {md}")
+    if not overwrite and any(p.exists() for p in outputs):
+        raise app.UsageError(f"{' or '.join(map(str, outputs))} exists (--overwrite replaces it)")
+    return outputs
+
+
+def existing_workdirs(workdirs: Sequence[str]) -> None:
+    """Refuse (``app.UsageError``) any of ``--workdirs`` that is not a trained workdir."""
+    from mvkp_jax.workdir import load_config
+
+    for workdir in workdirs:
+        if not Path(workdir).is_dir():
+            raise app.UsageError(f"--workdirs: {workdir} is not a directory")
+        load_config(workdir)  # a workdir at all? (before anything is written there)
+
+
+def write_table(outputs: tuple[Path, Path], results: dict, title: str, table: str) -> None:
+    """Write a tool's ``results`` (JSON) and markdown ``table`` under ``# title`` atomically
+    to ``table_outputs``' paths, and print the table."""
+    from mvkp_jax import atomic
+
+    outputs[0].parent.mkdir(parents=True, exist_ok=True)
+    atomic.write_json(outputs[1], results, indent=2)
+    atomic.write_text(outputs[0], f"# {title}\n\n" + table)
+    print(table)

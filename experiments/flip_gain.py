@@ -15,14 +15,12 @@ are replaced only with ``--overwrite``.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from absl import app, flags
 
 from experiments import cli
 from experiments.flip_plan import compare_workdir, format_table
-from mvkp_jax import atomic, runtime
-from mvkp_jax.workdir import load_config
+from mvkp_jax import runtime
 from mvkp_jax.workdir_lock import WorkdirLock
 
 _WORKDIRS = flags.DEFINE_list("workdirs", None, "Trained workdirs (method or baseline).",
@@ -35,16 +33,8 @@ flags.adopt_module_key_flags(cli)  # --verbose in --help
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    output = Path(_OUTPUT.value)
-    outputs = (output, output.with_suffix(".json"))
-    if output.suffix != ".md":
-        raise app.UsageError(f"--output must end in .md; got {output}")
-    if not _OVERWRITE.value and any(p.exists() for p in outputs):
-        raise app.UsageError(f"{' or '.join(map(str, outputs))} exists (--overwrite replaces it)")
-    for workdir in _WORKDIRS.value:
-        if not Path(workdir).is_dir():
-            raise app.UsageError(f"--workdirs: {workdir} is not a directory")
-        load_config(workdir)  # a workdir at all? (before the lock file is written there)
+    outputs = cli.table_outputs(_OUTPUT.value, _OVERWRITE.value)
+    cli.existing_workdirs(_WORKDIRS.value)
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     results = {}
@@ -52,11 +42,8 @@ def main(argv):
         print(f"[{i}/{len(_WORKDIRS.value)}] {workdir}", file=sys.stderr, flush=True)
         with WorkdirLock(workdir):  # not while a training run writes it
             results[workdir] = compare_workdir(workdir)
-    table = format_table(results)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    atomic.write_json(outputs[1], results, indent=2)
-    atomic.write_text(output, "# Test-time flip: paired differences\n\n" + table)
-    print(table)
+    cli.write_table(outputs, results, "Test-time flip: paired differences",
+                    format_table(results))
 
 
 if __name__ == "__main__":

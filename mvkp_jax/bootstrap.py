@@ -90,6 +90,32 @@ def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
     return out
 
 
+def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
+                   threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"], level: float = 0.95,
+                   num_resamples: int = 2000, seed: int = 0) -> dict[str, float | None]:
+    """Acc at ``threshold_deg`` of A over that of B, two DIFFERENT image sets (e.g. a shifted
+    test split over the in-family one), each resampled on its own.
+
+    Args:
+      errors_a, errors_b: (A,) and (B,) errors in degrees.
+    Returns:
+      ``{"ratio", "low", "high"}``; all None when B has no error below the threshold. Images of
+      one model seen from several views are resampled as independent, so the interval is
+      somewhat too narrow.
+    """
+    a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
+    if not np.any(b < threshold_deg):
+        return {"ratio": None, "low": None, "high": None}
+
+    def ratio(x, y, axis=-1):
+        below = np.mean(y < threshold_deg, axis=axis)
+        return np.mean(x < threshold_deg, axis=axis) / np.where(below > 0, below, np.nan)
+
+    low, high = _bootstrap((a, b), ratio, paired=False, level=level,
+                           num_resamples=num_resamples, seed=seed)
+    return {"ratio": float(ratio(a, b)), "low": low, "high": high}
+
+
 def _seeded_arrays(*arrays: ArrayLike) -> list[np.ndarray]:
     out = [np.asarray(x, np.float64) for x in arrays]
     if out[0].ndim != 2 or any(x.shape != out[0].shape for x in out):

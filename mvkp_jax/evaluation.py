@@ -86,8 +86,29 @@ def correspondence_overlays(estimator: PoseEstimator, images: np.ndarray, out_di
         keypoint_ids=report.overlay_keypoint_ids(estimator.template_desc.shape[1]))
 
 
+SymmetryOrders = Callable[[np.ndarray], "np.ndarray | None"]
+
+
+def add_symmetry_scores(predictions: dict[str, np.ndarray], metrics: dict,
+                        arrays: dict[str, np.ndarray],
+                        symmetry_orders: SymmetryOrders | None) -> None:
+    """Where the split's models' symmetries are known (``symmetry_orders``: instance ids
+    (B,) -> orders (B,) or None), add ``metrics["symmetry_aware"]``
+    (``scoring.symmetry_aware_scores``) and the per-image ``symmetry_order`` and
+    ``symmetric_error_deg`` to ``predictions``, in place."""
+    if symmetry_orders is None or "instance" not in arrays:
+        return
+    orders = symmetry_orders(np.asarray(arrays["instance"]))
+    if orders is None:
+        return
+    errors, metrics["symmetry_aware"] = scoring.symmetry_aware_scores(predictions, orders)
+    predictions["symmetry_order"], predictions["symmetric_error_deg"] = orders, errors
+
+
 def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-                         test_metrics: dict, out_dir: Path) -> tuple[dict[str, Any], str]:
+                         test_metrics: dict, out_dir: Path,
+                         symmetry_orders: SymmetryOrders | None = None
+                         ) -> tuple[dict[str, Any], str]:
     """Score the shifted test splits a synthetic set has (``data.extra``: ``test_ood``,
     held-out styles; ``test_appearance``, held-out appearance) beside the in-family test
     split.
@@ -95,11 +116,13 @@ def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray,
     Args:
       data: ``ExperimentData`` (or anything with ``extra`` names and ``split_arrays``).
       predict: images (B, H, W, 3) -> (predicted angles (B, 3) degrees, confidence (B,)).
-      test_metrics: ``viewpoint_metrics`` of the in-family test split.
+      test_metrics: ``viewpoint_metrics`` of the in-family test split (with its
+        ``symmetry_aware`` scores where known).
+      symmetry_orders: see ``add_symmetry_scores``.
     Returns:
-      per split its metrics plus ``acc_pi_6_ratio`` (its Acc_pi/6 over the test split's),
-      and a markdown table; ({}, "") when the data has no shifted split. Writes
-      ``<split>_predictions.npz`` for each into ``out_dir``.
+      per split its metrics plus ``acc_pi_6_ratio`` (its Acc_pi/6 over the test split's;
+      likewise inside ``symmetry_aware``), and a markdown table; ({}, "") when the data has
+      no shifted split. Writes ``<split>_predictions.npz`` for each into ``out_dir``.
     """
     def predict_fn(images):
         pred, conf = predict(images)
@@ -111,11 +134,19 @@ def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray,
         if not len(arrays["image"]):
             continue
         predictions, m = scoring.evaluate(predict_fn, arrays, intervals=True)
-        base = test_metrics["acc_pi_6"]
-        m["acc_pi_6_ratio"] = float(m["acc_pi_6"] / base) if base > 0 else None
+        add_symmetry_scores(predictions, m, arrays, symmetry_orders)
+        m["acc_pi_6_ratio"] = _ratio(m["acc_pi_6"], test_metrics["acc_pi_6"])
+        if "symmetry_aware" in m and "symmetry_aware" in test_metrics:
+            sym = m["symmetry_aware"]
+            sym["acc_pi_6_ratio"] = _ratio(sym["acc_pi_6"],
+                                           test_metrics["symmetry_aware"]["acc_pi_6"])
         atomic.save_npz(out_dir / PREDICTIONS_FILE.format(split=name), predictions)
         scored[name] = m
     return scored, report.shifted_markdown(test_metrics, scored)
+
+
+def _ratio(value: float, base: float) -> float | None:
+    return float(value / base) if base > 0 else None
 
 
 class _WorkdirSplits:
@@ -154,6 +185,12 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
     fit = fit_calibration(estimator, splits.split_arrays("val"), workdir)
     predictions, metrics = scoring.evaluate(estimator_predict_fn(estimator), arrays,
                                             intervals=True)
+
+    def symmetry_orders(instances):
+        return sources.azimuth_symmetry_orders(config, workdir, instances)
+
+    add_symmetry_scores(predictions, metrics, arrays, symmetry_orders)
+    symmetry_aware = metrics.pop("symmetry_aware", None)
     wd.save_predictions(workdir, split, **predictions)
     pred, errors = predictions["predicted"], predictions["error_deg"]
     legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
@@ -178,12 +215,19 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
         "confidence": confidence,
         "plots": [str(p.relative_to(workdir)) for p in plot_paths],
     }
+    if symmetry_aware is not None:
+        result["symmetry_aware"] = symmetry_aware
+        markdown += report.symmetry_markdown(split, symmetry_aware)
     if split == "test":  # the shifted test splits beside the in-family one (issue 19)
         def predict(batch):
             o = estimator.predict(batch, batch_size=EVAL_BATCH)
             return _angles(o), o["confidence"]
 
-        shifted, lines = shifted_split_report(splits, predict, metrics, out_dir)
+        test_metrics = dict(metrics)
+        if symmetry_aware is not None:
+            test_metrics["symmetry_aware"] = symmetry_aware
+        shifted, lines = shifted_split_report(splits, predict, test_metrics, out_dir,
+                                              symmetry_orders)
         if shifted:
             result["shifted_splits"] = shifted
             markdown += lines

@@ -129,6 +129,26 @@ def wrap_azimuth(azimuth: ArrayLike, xp: Any = np) -> Any:
     return xp.where(a >= 360.0, 0.0, a)  # mod(-tiny, 360) rounds to 360
 
 
+# The symmetry order of a surface of revolution about its up axis
+# (``shapes.symmetry.azimuth_symmetry_order``); n > 0 is the n-fold turn, 1 none.
+CONTINUOUS_SYMMETRY = 0
+CONTINUOUS_SYMMETRY_STEP_DEG = 1.0
+
+
+def azimuth_symmetry_offsets(order: int) -> np.ndarray:
+    """The azimuth offsets (K,) degrees, 0 first, that leave a model of rotational symmetry
+    ``order`` about its up axis looking the same: 360 k / n for n > 0, and every
+    ``CONTINUOUS_SYMMETRY_STEP_DEG`` (so within 0.5 degrees of any azimuth) for
+    ``CONTINUOUS_SYMMETRY``. A turn by phi about the up axis maps pose (a, e, t) to
+    (a - phi, e, t): ``R(a, e, t) Rz(phi) = R(a - phi, e, t)``."""
+    order = int(order)
+    if order < 0:
+        raise ValueError(f"a symmetry order is >= 0 (0: continuous); got {order}")
+    if order == CONTINUOUS_SYMMETRY:
+        return np.arange(0.0, 360.0, CONTINUOUS_SYMMETRY_STEP_DEG)
+    return 360.0 * np.arange(order) / order
+
+
 def wrap_degrees(angle: ArrayLike) -> np.ndarray:
     """Wrap degrees into (-180, 180]."""
     a = np.mod(np.asarray(angle, dtype=np.float64) + 180.0, 360.0) - 180.0

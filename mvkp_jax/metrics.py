@@ -85,6 +85,38 @@ def pose_errors_deg(
     return err / np.sqrt(2.0) if legacy_sqrt2 else err
 
 
+def symmetric_pose_errors_deg(pred_angles: ArrayLike, gt_angles: ArrayLike,
+                              symmetry_orders: ArrayLike) -> np.ndarray:
+    """Geodesic error to the nearest pose that looks the same as the label.
+
+    For a model with rotational symmetry about its up axis (a backless square stool: order
+    4) every azimuth ``geometry.azimuth_symmetry_offsets`` away from the label is an equally
+    true answer; this is the smallest ``pose_errors_deg`` over them (the BOP benchmark's
+    treatment of symmetric objects). Order 1 gives ``pose_errors_deg`` exactly.
+
+    Args:
+      pred_angles, gt_angles: (B, 3) degrees.
+      symmetry_orders: (B,) ints, each image's model's order (0: continuous).
+    Returns:
+      (B,) errors in degrees, each <= the plain geodesic error.
+    """
+    pred = _angles("pred_angles", pred_angles)
+    gt = _angles("gt_angles", gt_angles)
+    orders = np.asarray(symmetry_orders)
+    if pred.shape != gt.shape or orders.shape != pred.shape[:1]:
+        raise ValueError(f"pred_angles {pred.shape}, gt_angles {gt.shape} and symmetry_orders "
+                         f"{orders.shape} must be (B, 3), (B, 3) and (B,)")
+    out = pose_errors_deg(pred, gt)
+    for order in np.unique(orders):
+        if order == 1:
+            continue
+        rows = np.flatnonzero(orders == order)
+        for offset in geometry.azimuth_symmetry_offsets(int(order))[1:]:
+            turned = gt[rows] + np.array([offset, 0.0, 0.0])
+            out[rows] = np.minimum(out[rows], pose_errors_deg(pred[rows], turned))
+    return out
+
+
 def viewpoint_metrics(
     errors_deg: ArrayLike, thresholds_deg: ArrayLike | None = None
 ) -> dict[str, object]:

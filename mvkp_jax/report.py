@@ -51,19 +51,49 @@ def split_markdown(name: str, split: str, category: str, metrics: Mapping[str, A
               "papers):\n\n" + format_metrics_table({category: legacy}) + "\n")
 
 
+def symmetry_markdown(split: str, sym: Mapping[str, Any]) -> str:
+    """The line of a split's scores up to its models' symmetry about the up axis."""
+    ci = sym.get("ci95", {}).get("acc_pi_6")
+    band = f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""
+    return (f"\nUp to each model's symmetry about its up axis ({sym['symmetric_fraction']:.1%} "
+            f"of `{split}` images show a model with one; images per order, 0 continuous, 1 "
+            f"none: {sym['by_order']}): MedErr {sym['med_err']:.2f}, Acc_pi/6 "
+            f"{sym['acc_pi_6']:.3f}{band}, Acc_pi/8 {sym['acc_pi_8']:.3f}, Acc_pi/12 "
+            f"{sym['acc_pi_12']:.3f}.\n")
+
+
 def shifted_markdown(test_metrics: Mapping[str, Any], scored: Mapping[str, Any]) -> str:
-    """The table of the shifted test splits beside the in-family one ("" when none)."""
+    """The table of the shifted test splits beside the in-family one ("" when none); with
+    the scores up to symmetry where every split has them."""
     if not scored:
         return ""
-    rows = ["| split | n | MedErr (deg) | Acc_pi/6 | Acc_pi/6 / in-family |",
-            "|---|---|---|---|---|",
-            f"| test (in-family) | {test_metrics['n']} | {test_metrics['med_err']:.2f} | "
-            f"{test_metrics['acc_pi_6']:.3f} | 1 |"]
+    sym = "symmetry_aware" in test_metrics and all("symmetry_aware" in m
+                                                   for m in scored.values())
+
+    def ratio(value):
+        return "n/a" if value is None else f"{value:.3f}"
+
+    def row(name, m, plain_ratio, sym_ratio):
+        cells = [name, str(m["n"]), f"{m['med_err']:.2f}", f"{m['acc_pi_6']:.3f}", plain_ratio]
+        if sym:
+            s = m["symmetry_aware"]
+            cells += [f"{s['symmetric_fraction']:.3f}", f"{s['acc_pi_6']:.3f}", sym_ratio]
+        return "| " + " | ".join(cells) + " |"
+
+    head = ["split", "n", "MedErr (deg)", "Acc_pi/6", "Acc_pi/6 / in-family"]
+    if sym:
+        head += ["symmetric models", "Acc_pi/6 up to symmetry", "up to symmetry / in-family"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
+            row("test (in-family)", test_metrics, "1", "1")]
     for name, m in scored.items():
-        ratio = "n/a" if m["acc_pi_6_ratio"] is None else f"{m['acc_pi_6_ratio']:.3f}"
-        rows.append(f"| {name} | {m['n']} | {m['med_err']:.2f} | {m['acc_pi_6']:.3f} | {ratio} |")
+        rows.append(row(name, m, ratio(m["acc_pi_6_ratio"]),
+                        ratio(m.get("symmetry_aware", {}).get("acc_pi_6_ratio"))))
+    note = ("" if not sym else
+            "\n'Up to symmetry' scores each image against the nearest pose that looks the same "
+            "(a backless square stool has four fronts; `shapes.symmetry`); 'symmetric models' "
+            "is the fraction of images whose model has such a symmetry.\n")
     return ("\nShifted test splits (test_ood: held-out styles; test_appearance: "
-            "held-out textures, lights and photographs):\n\n" + "\n".join(rows) + "\n")
+            "held-out textures, lights and photographs):\n\n" + "\n".join(rows) + "\n" + note)
 
 
 def plot_split(name: str, images: np.ndarray, predictions: Mapping[str, np.ndarray],

@@ -14,7 +14,7 @@ from mvkp_jax.bootstrap import metric_intervals
 from mvkp_jax.correspondence import grid_to_keypoints, keypoints_to_grid
 from mvkp_jax.decoding import decode_angles
 from mvkp_jax.geometry import PoseBins
-from mvkp_jax.metrics import pose_errors_deg, viewpoint_metrics
+from mvkp_jax.metrics import pose_errors_deg, symmetric_pose_errors_deg, viewpoint_metrics
 
 
 def predict_angles(logits_fn: Callable[[jax.Array], Mapping[str, jax.Array]],
@@ -91,3 +91,26 @@ def evaluate(predict_fn: PredictFn, arrays: Mapping[str, np.ndarray], *,
         metrics["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
     return {"predicted": pred, "true": np.asarray(arrays["angles"]), "error_deg": errors,
             **out}, metrics
+
+
+def symmetry_aware_scores(predictions: Mapping[str, np.ndarray], orders: np.ndarray
+                          ) -> tuple[np.ndarray, dict]:
+    """Score ``evaluate``'s predictions up to each model's symmetry about its up axis.
+
+    Args:
+      predictions: with "predicted" and "true" (B, 3) degrees.
+      orders: (B,) each image's model's symmetry order (``shapes.symmetry``; 1: none).
+    Returns:
+      the errors (B,) (``metrics.symmetric_pose_errors_deg``) and their MedErr, Acc at pi/6,
+      pi/8, pi/12 with 95% bootstrap intervals, plus ``symmetric_fraction`` (the images whose
+      model has a symmetry) and ``by_order`` (image counts).
+    """
+    orders = np.asarray(orders, np.int64)
+    errors = symmetric_pose_errors_deg(predictions["predicted"], predictions["true"], orders)
+    full = viewpoint_metrics(errors)
+    m = {k: full[k] for k in ("med_err", "acc_pi_6", "acc_pi_8", "acc_pi_12", "n")}
+    if errors.size > 1:
+        m["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
+    m["symmetric_fraction"] = float(np.mean(orders != 1))
+    m["by_order"] = {str(int(o)): int(np.sum(orders == o)) for o in np.unique(orders)}
+    return errors, m

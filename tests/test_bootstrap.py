@@ -117,3 +117,15 @@ def test_every_accuracy_of_the_paper_gets_an_interval():
     for key, t in ACC_THRESHOLDS_DEG.items():
         assert d[key]["difference"] == pytest.approx(np.mean(b < t)), key
     assert set(metric_intervals(b[0], num_resamples=100)) == {"med_err", *ACC_THRESHOLDS_DEG}
+
+
+def test_accuracy_ratio_of_two_image_sets():
+    from mvkp_jax.bootstrap import accuracy_ratio
+
+    a = np.array([5.0, 10.0, 50.0, 90.0])       # Acc_pi/6 0.5
+    b = np.array([1.0, 2.0, 3.0, 4.0, 100.0])   # Acc_pi/6 0.8
+    r = accuracy_ratio(a, b, num_resamples=500)
+    assert r["ratio"] == pytest.approx(0.5 / 0.8)
+    assert r["low"] <= r["ratio"] <= r["high"]
+    assert accuracy_ratio(a, np.array([40.0, 50.0])) == {"ratio": None, "low": None,
+                                                         "high": None}

@@ -62,6 +62,32 @@ def test_report_files_and_metrics(trained):
         assert steps[-1] == config[stage].steps
 
 
+def test_report_scores_up_to_the_models_symmetry(trained):
+    config, workdir, report = trained
+    from experiments.symmetry_plan import rescore_workdir
+    from mvkp_jax.data.sources import load_split, synthetic_root
+    from mvkp_jax.shapes import symmetry
+
+    sym = report["symmetry_aware"]
+    assert sym["n"] == report["per_class"]["chair"]["n"]
+    assert sym["acc_pi_6"] >= report["per_class"]["chair"]["acc_pi_6"]
+    per_image = load_predictions(workdir)
+    meta = json.loads((synthetic_root(config, workdir) / "meta.json").read_text())
+    orders = symmetry.instance_symmetry_orders(
+        "chair", meta["instance_params"], load_split(config, workdir, "test")["instance"])
+    np.testing.assert_array_equal(per_image["symmetry_order"], orders)
+    assert np.all(per_image["symmetric_error_deg"] <= per_image["error_deg"] + 1e-9)
+    for name, shifted in report["shifted_splits"].items():
+        assert "acc_pi_6_ratio" in shifted["symmetry_aware"], name
+    # Re-scoring the saved predictions gives what the report says.
+    rescored = rescore_workdir(str(workdir))
+    assert rescored["test"]["symmetry_aware"]["acc_pi_6"] == pytest.approx(sym["acc_pi_6"])
+    assert rescored["test_ood"]["symmetry_aware"]["acc_pi_6"] == pytest.approx(
+        report["shifted_splits"]["test_ood"]["symmetry_aware"]["acc_pi_6"])
+    assert "ratio_symmetry_aware" in rescored["test_ood"]
+    assert "up to symmetry" in (workdir / "report" / "report.md").read_text()
+
+
 def test_rerun_of_a_finished_workdir_trains_nothing(trained):
     config, workdir, _ = trained
     before = len(read_metrics(workdir))

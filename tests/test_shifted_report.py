@@ -65,3 +65,30 @@ def test_no_shifted_splits_no_section(tmp_path):
     assert evaluation.shifted_split_report(Plain(), None, {"acc_pi_6": 0.5}, tmp_path) == ({}, "")
     empty = _Data({"test_ood": []})
     assert evaluation.shifted_split_report(empty, None, {"acc_pi_6": 0.5}, tmp_path) == ({}, "")
+
+
+def test_shifted_splits_scored_up_to_symmetry_where_known(tmp_path):
+    data = _Data({"test_ood": [90.0, 100.0, 95.0, 10.0]})
+    data._arrays["test_ood"]["instance"] = np.array([7, 7, 3, 5])
+    orders_of = {7: 4, 3: 2, 5: 1}
+
+    def predict(images):
+        idx = images[:, 0, 0, 0].astype(int)
+        pred = data.split_arrays("test_ood")["angles"][idx].copy()
+        pred[:, 0] += np.asarray(data.offsets["test_ood"])[idx]
+        return pred, np.full(len(idx), 0.5)
+
+    test_metrics = {"acc_pi_6": 0.8, "med_err": 5.0, "n": 10,
+                    "symmetry_aware": {"acc_pi_6": 0.9, "symmetric_fraction": 0.1}}
+    scored, markdown = evaluation.shifted_split_report(
+        data, predict, test_metrics, tmp_path,
+        symmetry_orders=lambda ids: np.array([orders_of[int(i)] for i in ids]))
+    ood = scored["test_ood"]
+    assert ood["acc_pi_6"] == pytest.approx(0.25)  # plain: only the 10 degree error
+    sym = ood["symmetry_aware"]
+    assert sym["acc_pi_6"] == pytest.approx(0.75)  # 0, 10, 85, 10 up to symmetry
+    assert sym["acc_pi_6_ratio"] == pytest.approx(0.75 / 0.9)
+    assert "| test_ood | 4 | 92.50 | 0.250 | 0.312 | 0.750 | 0.750 | 0.833 |" in markdown
+    saved = dict(np.load(tmp_path / "test_ood_predictions.npz"))
+    np.testing.assert_array_equal(saved["symmetry_order"], [4, 4, 2, 1])
+    np.testing.assert_allclose(saved["symmetric_error_deg"], [0, 10, 85, 10], atol=1e-6)

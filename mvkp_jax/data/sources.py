@@ -160,7 +160,7 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     """The synthetic set of ``config``: generated into the workdir (and reused only when it
     was made with the same arguments), or a set given by ``data.root``."""
     d = config.data
-    root = _synthetic_root(config, workdir)
+    root = synthetic_root(config, workdir)
     counts = [int(d.num_train), int(d.num_val), int(d.num_test)]
     extra = [int(d.get("num_test_ood", 0)), int(d.get("num_test_appearance", 0))]
     if any(extra):  # out-of-family (held-out styles) and appearance-shift test splits
@@ -190,7 +190,8 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     return splits
 
 
-def _synthetic_root(config, workdir: Path) -> Path:
+def synthetic_root(config, workdir: str | Path) -> Path:
+    """Where ``config``'s synthetic set lives: ``data.root``, else inside the workdir."""
     return (Path(config.data.root) if config.data.root
             else wd.synthetic_dir(workdir, config.category))
 
@@ -198,7 +199,7 @@ def _synthetic_root(config, workdir: Path) -> Path:
 def _synthetic_extra_splits(config, workdir: Path) -> dict[str, Dataset]:
     """The non-empty shifted test splits (``synthetic_format.EXTRA_SPLITS``) of the
     synthetic set."""
-    root = _synthetic_root(config, workdir)
+    root = synthetic_root(config, workdir)
     loaded = {s: synthetic_format.load_synthetic(root, s, cache_images=True)
               for s in synthetic_format.EXTRA_SPLITS}
     return {s: ds for s, ds in loaded.items() if len(ds)}
@@ -221,7 +222,7 @@ def splits_ready(config: ml_collections.ConfigDict, workdir: str | Path) -> bool
     """Whether ``load_split`` can read ``config``'s data as it is (a complete synthetic set,
     or real data, which is never generated)."""
     return (config.data.source != "synthetic"
-            or (_synthetic_root(config, Path(workdir)) / "annotations.npz").exists())
+            or (synthetic_root(config, Path(workdir)) / "annotations.npz").exists())
 
 
 def extra_split_names(config: ml_collections.ConfigDict, workdir: str | Path) -> list[str]:
@@ -229,6 +230,25 @@ def extra_split_names(config: ml_collections.ConfigDict, workdir: str | Path) ->
     if config.data.source != "synthetic":
         return []
     return list(_synthetic_extra_splits(config, Path(workdir)))
+
+
+def azimuth_symmetry_orders(config: ml_collections.ConfigDict, workdir: str | Path,
+                            instances: np.ndarray) -> np.ndarray | None:
+    """Each image's model's rotational symmetry order about its up axis
+    (``shapes.symmetry``), for images (B,) of ``config``'s synthetic set by instance index;
+    None for real data, whose models' symmetries are not known here (Pascal3D+ and
+    ObjectNet3D are scored on the plain error, as their benchmarks are)."""
+    if config.data.source != "synthetic":
+        return None
+    from mvkp_jax.shapes import symmetry  # builds meshes: only when a split is scored
+
+    meta = json.loads((synthetic_root(config, Path(workdir)) / "meta.json").read_text())
+    if "instance_params" not in meta:
+        logging.warning("the synthetic set records no instance_params: no symmetry-aware "
+                        "scores")
+        return None
+    return symmetry.instance_symmetry_orders(meta["category"], meta["instance_params"],
+                                             instances)
 
 
 def load_split(config: ml_collections.ConfigDict, workdir: str | Path, split: str
@@ -240,7 +260,7 @@ def load_split(config: ml_collections.ConfigDict, workdir: str | Path, split: st
         if split not in names + synthetic_format.EXTRA_SPLITS:
             raise ValueError(f"unknown split {split!r}; valid: "
                              f"{', '.join(names + synthetic_format.EXTRA_SPLITS)}")
-        dataset = synthetic_format.load_synthetic(_synthetic_root(config, Path(workdir)),
+        dataset = synthetic_format.load_synthetic(synthetic_root(config, Path(workdir)),
                                                   split, cache_images=True)
     else:
         if split not in names:

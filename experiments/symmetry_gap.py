@@ -1,0 +1,50 @@
+r"""The test splits of trained workdirs scored up to each model's symmetry, per style.
+
+  python -m experiments.symmetry_gap --workdirs=runs/a,runs/b --output=runs/symmetry_gap.md
+
+A backless square stool has four fronts, and a backless bench two: a prediction a quarter
+or half turn off is as right as the label there, and the plain geodesic error charges it up
+to 180 degrees. This re-scores each workdir's saved test predictions
+(``report/<split>_predictions.npz``: in-family ``test``, the shifted ``test_ood`` and
+``test_appearance``) against the nearest pose that looks the same (``mvkp_jax.shapes.symmetry``,
+``metrics.symmetric_pose_errors_deg``), beside the plain scores and per style, so the
+out-of-family gap can be split into the models that are ambiguous and those that are not.
+No model is run and nothing in the workdirs is written. ``--output`` (markdown) and the same
+name with ``.json`` are written atomically; existing files are replaced only with
+``--overwrite``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from absl import app, flags
+
+from experiments import cli
+from experiments.symmetry_plan import format_table, rescore_workdir
+
+_WORKDIRS = flags.DEFINE_list("workdirs", None, "Trained and evaluated workdirs on synthetic "
+                              "data (method or baseline).", required=True)
+_OUTPUT = flags.DEFINE_string("output", "symmetry_gap.md", "Markdown table to write (and .json).")
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace existing output files.")
+flags.adopt_module_key_flags(cli)  # --verbose in --help
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    outputs = cli.table_outputs(_OUTPUT.value, _OVERWRITE.value)
+    cli.existing_workdirs(_WORKDIRS.value)
+    results = {}
+    for i, workdir in enumerate(_WORKDIRS.value, 1):
+        print(f"[{i}/{len(_WORKDIRS.value)}] {workdir}", file=sys.stderr, flush=True)
+        try:
+            results[workdir] = rescore_workdir(workdir)
+        except ValueError as e:
+            raise app.UsageError(str(e)) from e
+    cli.write_table(outputs, results, "Scores up to each model's symmetry",
+                    format_table(results))
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,120 @@
+"""Re-scoring a trained workdir's saved predictions up to each model's symmetry
+(``experiments.symmetry_gap``), per split and per style.
+
+Flag-free, so tests and other tools import it without absl's global flags. Reads only the
+report's ``<split>_predictions.npz`` and the synthetic set's annotations and ``meta.json``:
+no model is run.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+
+from mvkp_jax import bootstrap, scoring
+from mvkp_jax.calibration import THRESHOLD_DEG
+from mvkp_jax.data import sources, synthetic_format
+from mvkp_jax.shapes import get_family, symmetry
+from mvkp_jax.workdir import load_config, load_predictions, predictions_path
+
+SPLITS = ("test",) + synthetic_format.EXTRA_SPLITS
+
+
+@functools.lru_cache(maxsize=16)
+def _orders(root: str, split: str) -> np.ndarray:
+    """The symmetry orders of a set's split, measured once per process (workdirs of one
+    ablation share their data)."""
+    data = synthetic_format.load_synthetic(root, split)
+    return symmetry.instance_symmetry_orders(data.category, data.meta["instance_params"],
+                                             data.annotations["instance"])
+
+
+def _acc(errors: np.ndarray) -> float:
+    return float(np.mean(errors < THRESHOLD_DEG))
+
+
+def rescore_workdir(workdir: str) -> dict[str, dict[str, Any]]:
+    """{split: {"n", "plain" (MedErr, Acc_pi/6), "symmetry_aware"
+    (``scoring.symmetry_aware_scores``), "by_style" {style: {"n", "symmetric_fraction",
+    "acc_pi_6", "acc_pi_6_symmetry_aware"}}}} for every scored split of a synthetic set; the
+    shifted splits add "ratio" and "ratio_symmetry_aware", their Acc_pi/6 over the in-family
+    split's with 95% intervals (``bootstrap.accuracy_ratio``).
+
+    Raises:
+      ValueError: for a workdir on real data, or predictions that do not match the split's
+        images (the data was regenerated since they were written).
+    """
+    config = load_config(workdir)
+    if config.data.source != "synthetic":
+        raise ValueError(f"{workdir}: data.source {config.data.source!r}; only a synthetic "
+                         "set records its models, and so their symmetries")
+    root = sources.synthetic_root(config, workdir)
+    family = get_family(config.category)
+    out, errors_of = {}, {}
+    for split in SPLITS:
+        if not predictions_path(workdir, split).exists():
+            continue
+        pred = load_predictions(workdir, split)
+        data = synthetic_format.load_synthetic(root, split)
+        ann, params = data.annotations, data.meta["instance_params"]
+        if len(ann["angles"]) != len(pred["true"]) or not np.allclose(
+                ann["angles"], pred["true"], atol=1e-3):
+            raise ValueError(f"{predictions_path(workdir, split)} does not match the images of "
+                             f"split {split!r} in {root}: score the workdir again")
+        instances = ann["instance"]
+        orders = _orders(str(root), split)
+        sym_errors, sym = scoring.symmetry_aware_scores(pred, orders)
+        styles = np.array([family.style_of(params[i]) for i in instances])
+        errors = pred["error_deg"]
+        errors_of[split] = errors, sym_errors
+        out[split] = {
+            "n": int(errors.size),
+            "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},
+            "symmetry_aware": sym,
+            "by_style": {
+                str(s): {"n": int(m.sum()), "symmetric_fraction": float(np.mean(orders[m] != 1)),
+                         "acc_pi_6": _acc(errors[m]),
+                         "acc_pi_6_symmetry_aware": _acc(sym_errors[m])}
+                for s in np.unique(styles) for m in [styles == s]},
+        }
+    if not out:
+        raise ValueError(f"{workdir}: no scored split (report/<split>_predictions.npz); "
+                         "run experiments.evaluate first")
+    if "test" in errors_of:  # each shifted split's Acc_pi/6 over the in-family one's
+        base, base_sym = errors_of["test"]
+        for split, (errors, sym_errors) in errors_of.items():
+            if split != "test" and errors.size > 1 and base.size > 1:
+                out[split]["ratio"] = bootstrap.accuracy_ratio(errors, base)
+                out[split]["ratio_symmetry_aware"] = bootstrap.accuracy_ratio(sym_errors,
+                                                                              base_sym)
+    return out
+
+
+def _ratio_cell(r: dict[str, Any] | None) -> str:
+    if not r or r["ratio"] is None:
+        return "n/a"
+    return f"{r['ratio']:.3f} [{r['low']:.3f}, {r['high']:.3f}]"
+
+
+def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Markdown: per workdir and split the plain and up-to-symmetry scores and their ratios to
+    the in-family split (95% intervals), then per style."""
+    lines = ["| workdir | split | n | symmetric models | Acc_pi/6 | up to symmetry | "
+             "ratio to test | up to symmetry: ratio |", "|---|---|---:|---:|---:|---:|---|---|"]
+    styles = ["| workdir | split | style | n | symmetric models | Acc_pi/6 | up to symmetry |",
+              "|---|---|---|---:|---:|---:|---:|"]
+    for workdir, splits in results.items():
+        for split, r in splits.items():
+            sym = r["symmetry_aware"]
+            lines.append(f"| {workdir} | {split} | {r['n']} | {sym['symmetric_fraction']:.3f} | "
+                         f"{r['plain']['acc_pi_6']:.3f} | {sym['acc_pi_6']:.3f} |"
+                         + (" 1 | 1 |" if split == "test" else
+                            f" {_ratio_cell(r.get('ratio'))} | "
+                            f"{_ratio_cell(r.get('ratio_symmetry_aware'))} |"))
+            for style, s in r["by_style"].items():
+                styles.append(f"| {workdir} | {split} | {style} | {s['n']} | "
+                              f"{s['symmetric_fraction']:.3f} | {s['acc_pi_6']:.3f} | "
+                              f"{s['acc_pi_6_symmetry_aware']:.3f} |")
+    return "\n".join(lines) + "\n\nBy style:\n\n" + "\n".join(styles) + "\n"
