@@ -125,6 +125,27 @@ def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, *,
     return float(np.sum(gaps * table["count"][keep]) / n)
 
 
+def ece_if_calibrated(confidence: np.ndarray, *, num_bins: int = 10, num_draws: int = 2000,
+                      seed: int = 0) -> dict[str, float]:
+    """The ECE that a PERFECTLY calibrated model with these confidences (N,) would show on N
+    test images: outcomes drawn as Bernoulli(confidence), ``num_draws`` times.
+
+    ECE on a finite set is biased upwards: each bin's accuracy carries binomial noise, and the
+    estimator adds its absolute value. This is the level below which a measured ECE cannot
+    tell miscalibration from that noise (e.g. about 0.05 at N = 300).
+    Returns: {"median", "q90"} of the simulated ECEs, and the N they are for.
+    """
+    conf = np.asarray(confidence, np.float64).ravel()
+    if conf.size == 0 or not np.all((conf >= 0) & (conf <= 1)):
+        raise ValueError("confidence must be a non-empty array of probabilities in [0, 1]")
+    rng = np.random.default_rng(seed)
+    draws = np.array([expected_calibration_error(conf, rng.random(conf.size) < conf,
+                                                 num_bins=num_bins)
+                      for _ in range(int(num_draws))])
+    return {"median": float(np.median(draws)), "q90": float(np.quantile(draws, 0.9)),
+            "n": int(conf.size)}
+
+
 def reliability_table(confidence: np.ndarray, correct: np.ndarray, *, num_bins: int = 10
                       ) -> dict[str, np.ndarray]:
     """Per equal-width bin of [0, 1]: edges (num_bins + 1,), count, mean confidence and

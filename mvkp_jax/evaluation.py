@@ -236,7 +236,8 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
 
 def confidence_report(conf: np.ndarray, raw: np.ndarray, errors: np.ndarray,
                       fit: calibration.PlattCalibration | None) -> dict[str, Any]:
-    """ECE (calibrated and raw), accuracy vs coverage and rank correlation with the error."""
+    """ECE (calibrated and raw, and what a perfectly calibrated model would score on this many
+    images), accuracy vs coverage and rank correlation with the error."""
     correct = errors < calibration.THRESHOLD_DEG
     rho = stats.spearmanr(conf, errors).statistic if np.ptp(conf) > 0 else None
     return {
@@ -245,6 +246,7 @@ def confidence_report(conf: np.ndarray, raw: np.ndarray, errors: np.ndarray,
                                          "num_correct": fit.num_correct},
         "ece": calibration.expected_calibration_error(conf, correct),
         "ece_raw": calibration.expected_calibration_error(raw, correct),
+        "ece_if_calibrated": calibration.ece_if_calibrated(conf),
         "accuracy_vs_coverage": calibration.accuracy_vs_coverage(conf, correct, COVERAGES),
         "spearman_with_error": None if rho is None else float(rho),
     }

@@ -35,7 +35,12 @@ def confidence_line(c: Mapping[str, Any], acc_all: float, split: str) -> str:
             else "the raw score (no calibration: empty val split)")
     rho = "n/a" if c["spearman_with_error"] is None else f"{c['spearman_with_error']:.2f}"
     note = " (in-sample: calibrated on this split)" if split == "val" and c["calibrated"] else ""
-    return (f"Confidence = {what}: ECE {c['ece']:.3f}{note} (raw score {c['ece_raw']:.3f}); "
+    floor = c.get("ece_if_calibrated")
+    floor = ("" if floor is None else
+             f", where a perfectly calibrated model would score {floor['median']:.3f} (90%: "
+             f"{floor['q90']:.3f}) on these {floor['n']} images")
+    return (f"Confidence = {what}: ECE {c['ece']:.3f}{note} (raw score {c['ece_raw']:.3f})"
+            f"{floor}; "
             f"Acc_pi/6 of the most confident 50% {cov[0.5]:.3f}, 25% {cov[0.25]:.3f} "
             f"(all: {acc_all:.3f}); Spearman with the error {rho}.")
 

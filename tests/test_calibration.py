@@ -123,3 +123,20 @@ def test_calibration_file_round_trip(tmp_path):
     path.write_text("{")
     with pytest.raises(ValueError, match="calibration.json is not a calibration file"):
         calibration.PlattCalibration.load(tmp_path)
+
+
+def test_ece_if_calibrated_matches_the_binomial_mean_absolute_deviation():
+    # Every confidence 0.5 falls in one bin, so the ECE is |accuracy - 0.5|: for N Bernoulli
+    # draws its mean is about sqrt(2 / pi) * sqrt(0.25 / N) (the normal approximation).
+    n = 400
+    floor = calibration.ece_if_calibrated(np.full(n, 0.5), num_draws=4000)
+    expected_mean = np.sqrt(2 / np.pi) * np.sqrt(0.25 / n)
+    # The median of |Z| * sd is 0.674 sd: the half-normal's median.
+    assert floor["median"] == pytest.approx(0.674 * np.sqrt(0.25 / n), rel=0.15)
+    assert floor["q90"] > floor["median"] > 0 and floor["n"] == n
+    assert expected_mean > floor["median"]  # the half-normal's mean exceeds its median
+    # It shrinks as 1 / sqrt(N).
+    big = calibration.ece_if_calibrated(np.full(16 * n, 0.5), num_draws=1000)
+    assert big["median"] == pytest.approx(floor["median"] / 4, rel=0.25)
+    with pytest.raises(ValueError, match="probabilities"):
+        calibration.ece_if_calibrated(np.array([1.5]))

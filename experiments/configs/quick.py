@@ -48,10 +48,13 @@ def get_config():
     c.name = "quick"
     c.data.image_size = 64
     c.data.num_train = 3000
-    c.data.num_val = 150
-    c.data.num_test = 300
-    c.data.num_test_ood = 120
-    c.data.num_test_appearance = 120
+    # Sized to resolve the targets, not by the budget (they cost seconds): at 300
+    # test images a perfectly calibrated model's ECE is about 0.05, the target itself
+    # (``calibration.ece_if_calibrated``), and 150 validation images left the Platt fit noisy.
+    c.data.num_val = 400
+    c.data.num_test = 1000
+    c.data.num_test_ood = 300
+    c.data.num_test_appearance = 300
     c.data.num_template_renders = 300
     c.descriptor.steps = 800
     c.descriptor.eval_every = 0
