@@ -1,5 +1,10 @@
 """The best model this 2-core machine trains in about two hours.
 
+Session 13, today's defaults (the training and test-time flips; RESULTS.md, "cpu_full",
+session 13; one seed): about 64 min; held-out test Acc_pi/6 0.717 [0.682, 0.752], MedErr 13.25
+(n = 600); held-out styles 0.411 (0.574 of in-family; 0.718 up to each model's symmetry, as
+34% of those images show backless stools), held-out appearance 0.470 (0.656).
+
 Measured on today's generator (RESULTS.md, "cpu_full", session 10; one seed, without the
 test-time flip): 74 min (data 1.4, stage 1 14.8, stage 2 fine-tuned 54.6); held-out test
 MedErr 14.35, Acc_pi/6 0.695 [0.655, 0.730] (n = 600); held-out styles 0.406 and held-out

@@ -35,6 +35,12 @@ demo with the mirror flip in training", "Mirror flip in training"). Session 12, 
 and ``make demo`` on a quiet machine: 12 min 38 s in all, test Acc_pi/6 0.418 [0.365, 0.470],
 MedErr 43.1, ECE 0.059 (RESULTS.md, "The demo on a fresh clone, quiet").
 
+Session 13, with 400 validation and 1,000 test images (so the confidence targets are
+resolved: at 300 a perfectly calibrated model's ECE is itself about 0.05), ``make demo`` on a
+fresh clone, quiet: 9 min 13 s in all; test Acc_pi/6 0.431 [0.402, 0.461], MedErr 43.9;
+ECE 0.026 (perfectly calibrated: 0.029); the most confident half 0.542 (+0.111 over all)
+(RESULTS.md, "The demo on a fresh clone, with test sets that resolve its targets").
+
 Since session 10 the demo predicts with the test-time flip (``pose.test_time_flip``, from
 ``default``); the figures above were measured before it. On five session-8 models of this
 recipe at n = 5,000 it added 0.018 to 0.041 to test Acc_pi/6 (RESULTS.md, "Test-time flip").
