@@ -23,12 +23,12 @@ SPLITS = ("test",) + synthetic_format.EXTRA_SPLITS
 
 
 @functools.lru_cache(maxsize=16)
-def _orders(root: str, split: str) -> np.ndarray:
-    """The symmetry orders of a set's split, measured once per process (workdirs of one
-    ablation share their data)."""
+def _split(root: str, split: str) -> tuple[synthetic_format.SyntheticDataset, np.ndarray]:
+    """A set's split and its images' symmetry orders, read and measured once per process
+    (workdirs of one ablation share their data)."""
     data = synthetic_format.load_synthetic(root, split)
-    return symmetry.instance_symmetry_orders(data.category, data.meta["instance_params"],
-                                             data.annotations["instance"])
+    return data, symmetry.instance_symmetry_orders(
+        data.category, data.meta["instance_params"], data.annotations["instance"])
 
 
 def _acc(errors: np.ndarray) -> float:
@@ -57,14 +57,13 @@ def rescore_workdir(workdir: str) -> dict[str, dict[str, Any]]:
         if not predictions_path(workdir, split).exists():
             continue
         pred = load_predictions(workdir, split)
-        data = synthetic_format.load_synthetic(root, split)
+        data, orders = _split(str(root), split)
         ann, params = data.annotations, data.meta["instance_params"]
         if len(ann["angles"]) != len(pred["true"]) or not np.allclose(
                 ann["angles"], pred["true"], atol=1e-3):
             raise ValueError(f"{predictions_path(workdir, split)} does not match the images of "
                              f"split {split!r} in {root}: score the workdir again")
         instances = ann["instance"]
-        orders = _orders(str(root), split)
         sym_errors, sym = scoring.symmetry_aware_scores(pred, orders)
         styles = np.array([family.style_of(params[i]) for i in instances])
         errors = pred["error_deg"]

@@ -89,20 +89,19 @@ def correspondence_overlays(estimator: PoseEstimator, images: np.ndarray, out_di
 SymmetryOrders = Callable[[np.ndarray], "np.ndarray | None"]
 
 
-def add_symmetry_scores(predictions: dict[str, np.ndarray], metrics: dict,
-                        arrays: dict[str, np.ndarray],
-                        symmetry_orders: SymmetryOrders | None) -> None:
-    """Where the split's models' symmetries are known (``symmetry_orders``: instance ids
-    (B,) -> orders (B,) or None), add ``metrics["symmetry_aware"]``
-    (``scoring.symmetry_aware_scores``) and the per-image ``symmetry_order`` and
-    ``symmetric_error_deg`` to ``predictions``, in place."""
+def symmetry_scores(predictions: dict[str, np.ndarray], arrays: dict[str, np.ndarray],
+                    symmetry_orders: SymmetryOrders | None) -> dict | None:
+    """The split's ``scoring.symmetry_aware_scores`` where its models' symmetries are known
+    (``symmetry_orders``: instance ids (B,) -> orders (B,) or None), else None; adds the
+    per-image ``symmetry_order`` and ``symmetric_error_deg`` to ``predictions``, in place."""
     if symmetry_orders is None or "instance" not in arrays:
-        return
+        return None
     orders = symmetry_orders(np.asarray(arrays["instance"]))
     if orders is None:
-        return
-    errors, metrics["symmetry_aware"] = scoring.symmetry_aware_scores(predictions, orders)
+        return None
+    errors, scores = scoring.symmetry_aware_scores(predictions, orders)
     predictions["symmetry_order"], predictions["symmetric_error_deg"] = orders, errors
+    return scores
 
 
 def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
@@ -118,7 +117,7 @@ def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray,
       predict: images (B, H, W, 3) -> (predicted angles (B, 3) degrees, confidence (B,)).
       test_metrics: ``viewpoint_metrics`` of the in-family test split (with its
         ``symmetry_aware`` scores where known).
-      symmetry_orders: see ``add_symmetry_scores``.
+      symmetry_orders: see ``symmetry_scores``.
     Returns:
       per split its metrics plus ``acc_pi_6_ratio`` (its Acc_pi/6 over the test split's;
       likewise inside ``symmetry_aware``), and a markdown table; ({}, "") when the data has
@@ -134,12 +133,13 @@ def shifted_split_report(data, predict: Callable[[np.ndarray], tuple[np.ndarray,
         if not len(arrays["image"]):
             continue
         predictions, m = scoring.evaluate(predict_fn, arrays, intervals=True)
-        add_symmetry_scores(predictions, m, arrays, symmetry_orders)
         m["acc_pi_6_ratio"] = _ratio(m["acc_pi_6"], test_metrics["acc_pi_6"])
-        if "symmetry_aware" in m and "symmetry_aware" in test_metrics:
-            sym = m["symmetry_aware"]
-            sym["acc_pi_6_ratio"] = _ratio(sym["acc_pi_6"],
-                                           test_metrics["symmetry_aware"]["acc_pi_6"])
+        sym = symmetry_scores(predictions, arrays, symmetry_orders)
+        if sym is not None:
+            m["symmetry_aware"] = sym
+            if "symmetry_aware" in test_metrics:
+                sym["acc_pi_6_ratio"] = _ratio(sym["acc_pi_6"],
+                                               test_metrics["symmetry_aware"]["acc_pi_6"])
         atomic.save_npz(out_dir / PREDICTIONS_FILE.format(split=name), predictions)
         scored[name] = m
     return scored, report.shifted_markdown(test_metrics, scored)
@@ -189,8 +189,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
     def symmetry_orders(instances):
         return sources.azimuth_symmetry_orders(config, workdir, instances)
 
-    add_symmetry_scores(predictions, metrics, arrays, symmetry_orders)
-    symmetry_aware = metrics.pop("symmetry_aware", None)
+    symmetry_aware = symmetry_scores(predictions, arrays, symmetry_orders)
     wd.save_predictions(workdir, split, **predictions)
     pred, errors = predictions["predicted"], predictions["error_deg"]
     legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
@@ -223,9 +222,8 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
             o = estimator.predict(batch, batch_size=EVAL_BATCH)
             return _angles(o), o["confidence"]
 
-        test_metrics = dict(metrics)
-        if symmetry_aware is not None:
-            test_metrics["symmetry_aware"] = symmetry_aware
+        test_metrics = (metrics if symmetry_aware is None
+                        else {**metrics, "symmetry_aware": symmetry_aware})
         shifted, lines = shifted_split_report(splits, predict, test_metrics, out_dir,
                                               symmetry_orders)
         if shifted:
