@@ -19,7 +19,7 @@ OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
 # config lacks them (``legacy_value``); a resumed run that sets exactly that value changes
 # nothing (``train.config_checks``).
 LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
-                   "pose.finetune_encoder_from": ""}
+                   "pose.finetune_encoder_from": "", "data.hold_out_styles": True}
 
 
 def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:

@@ -181,6 +181,15 @@ def test_a_workdir_older_than_a_field_resumes_only_at_its_legacy_value(tmp_path)
         config_checks.check_resume(config, workdir)
 
 
+def test_training_on_every_style_refuses_an_out_of_family_split(tmp_path):
+    config = smoke.get_config()
+    config.data.hold_out_styles = False
+    assert config.data.num_test_ood > 0
+    with pytest.raises(ConfigError, match="set data.num_test_ood=0"):
+        sources.prepare_data(config, tmp_path)
+    assert not (tmp_path / "data").exists()
+
+
 def test_workdir_data_set_made_with_other_arguments_is_refused(tmp_path):
     config = smoke.get_config()
     config.data.num_train, config.data.num_val, config.data.num_test = 3, 1, 1

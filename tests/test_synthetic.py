@@ -10,6 +10,7 @@ import pytest
 from mvkp_jax import geometry, keypoints, preprocess, render
 from mvkp_jax.data import backgrounds, clean_renders, synthetic
 from mvkp_jax.data.batch import validate_batch
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.shapes import get_family, template_instance
 
 SIZE = 32
@@ -100,6 +101,33 @@ def test_out_of_family_split_holds_the_held_out_styles(tmp_path):
         _, dense_ok = keypoints.densify(keypoints.get_schema("chair"), built.keypoints,
                                         built.keypoint_exists())
         assert not ann["dense_visible"][i][~dense_ok].any()
+
+
+def test_hold_out_styles_false_draws_every_split_from_every_style(tmp_path):
+    """For a model meant for real photographs: the held-out styles train too, each instance
+    drawn exactly as the family's unrestricted sampler draws it from the same seed."""
+    family = get_family("chair")
+    splits = np.array(["train"] * 60 + ["val", "test"])
+    params = synthetic.instance_params(family, splits, seed=5, hold_out_styles=False)
+    reference = [family.sample_params(np.random.default_rng([5, i, 0]), held_out=None)
+                 for i in range(len(splits))]
+    assert params == reference
+    train_styles = {family.style_of(p) for p in params[:60]}
+    assert {"office", "stool"} <= train_styles and train_styles <= set(family.styles)
+    held = synthetic.instance_params(family, splits, seed=5)  # the default holds them out
+    assert not any(family.is_held_out(p) for p in held)
+    with pytest.raises(ValueError, match="drop the test_ood split"):
+        synthetic.instance_params(family, np.array(["train", "test_ood"]), 5,
+                                  hold_out_styles=False)
+    config = dataclasses.replace(SCENE, split_fractions=(0.4, 0.15, 0.15, 0.3))
+    with pytest.raises(ValueError, match="drop the test_ood split"):
+        _generate(tmp_path / "refused", config=config, hold_out_styles=False)
+    assert not (tmp_path / "refused").exists()  # refused before anything is written
+    root = _generate(tmp_path / "all", num_images=6, hold_out_styles=False)
+    meta = json.loads((root / "meta.json").read_text())
+    assert meta["held_out_styles"] == [] and meta["config"]["hold_out_styles"] is False
+    with pytest.raises(ConfigError, match="other arguments"):  # not reused as a held-out set
+        _generate(root, num_images=6)
 
 
 def test_old_format_version_is_a_clear_error(tmp_path):

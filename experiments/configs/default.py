@@ -41,6 +41,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # and held-out textures, lights and photographs (the appearance gap).
     c.data.num_test_ood = 300
     c.data.num_test_appearance = 300
+    # True: train, val and test hold no instance of the held-out styles (the out-of-family
+    # measurement). False: every split draws from every style, as a model meant for real
+    # photographs (which show office chairs and stools) should; needs num_test_ood = 0.
+    c.data.hold_out_styles = True
     # Pose-labelled images for stage 2 and the baseline: the first n of a fixed draw of the
     # training images (0: all). Stage 1 still sees every training image's keypoints.
     c.data.num_pose_labels = 0

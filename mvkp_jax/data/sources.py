@@ -19,7 +19,7 @@ import ml_collections
 import numpy as np
 from absl import logging
 
-from mvkp_jax import atomic, geometry
+from mvkp_jax import atomic, config_schema, geometry
 from mvkp_jax import workdir as wd
 from mvkp_jax.data import clean_renders, synthetic, synthetic_format
 from mvkp_jax.data.batch import make_pair_batch
@@ -168,6 +168,10 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     total = sum(counts)
     fractions = tuple(n / total for n in counts)
     scene = synthetic.SceneConfig(split_fractions=fractions)
+    hold_out_styles = bool(config_schema.legacy_value(config, "data.hold_out_styles"))
+    if not hold_out_styles and extra[0]:
+        raise ConfigError("data.hold_out_styles=False trains on every style, so there is no "
+                          f"out-of-family split: set data.num_test_ood=0 (got {extra[0]})")
     if not d.root or not (root / "annotations.npz").exists():
         if not (root / "annotations.npz").exists():
             logging.info("generating %d %s images into %s", total, config.category, root)
@@ -175,7 +179,8 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
             synthetic.generate(config.category, total, int(d.image_size), root,
                                seed=int(config.seed), config=scene,
                                backgrounds_dir=d.backgrounds_dir or None,
-                               progress=bool(config.progress))
+                               progress=bool(config.progress),
+                               hold_out_styles=hold_out_styles)
         except ConfigError as err:
             raise ConfigError(f"the data set in {root} was made with other arguments (differ: "
                               f"{getattr(err, 'fields', '?')}) than this config: use a new "

@@ -10,7 +10,8 @@ Keypoint visibility combines the depth buffer, occluders and the crop window; ke
 style has no counterpart for (``ShapeInstance.absent``) are never visible.
 
 Splits are by instance and the train/val/test instances come from the family's in-family
-styles only. The optional ``test_ood`` split (a 4th entry of
+styles only (``generate(hold_out_styles=False)``: from every style, for a model meant for
+real photographs, and then no ``test_ood`` split). The optional ``test_ood`` split (a 4th entry of
 ``SceneConfig.split_fractions``) holds instances of the family's held-out styles
 (``Family.held_out_styles``, e.g. office chairs and stools), never seen in any other
 split: the out-of-family test. The optional ``test_appearance`` split (5th entry) holds
@@ -256,6 +257,26 @@ def split_instances(num_instances: int, seed: int,
     return names
 
 
+_NO_OOD_WITHOUT_HOLD_OUT = ("hold_out_styles=False trains on every style, so no split is out "
+                            "of family: drop the test_ood split (its fraction 0)")
+
+
+def instance_params(family, splits: np.ndarray, seed: int, hold_out_styles: bool = True
+                    ) -> list[dict[str, Any]]:
+    """Each instance's parameters, drawn from ``(seed, instance)``: the ``test_ood`` split's
+    from the family's held-out styles, the others' from its in-family styles, or from every
+    style when ``hold_out_styles`` is False (which allows no ``test_ood`` split)."""
+    if not hold_out_styles and np.any(splits == "test_ood"):
+        raise ValueError(_NO_OOD_WITHOUT_HOLD_OUT)
+
+    def held_out(split: str) -> bool | None:
+        return split == "test_ood" if hold_out_styles else None
+
+    return [family.sample_params(np.random.default_rng([seed, inst_id, 0]),
+                                 held_out=held_out(str(split)))
+            for inst_id, split in enumerate(splits)]
+
+
 def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
@@ -325,7 +346,8 @@ def _prepare_dir(root: Path, wanted: dict[str, Any], overwrite: bool) -> bool:
 def generate(category: str, num_images: int, image_size: int, out_dir: str | Path, *,
              seed: int = 0, backgrounds_dir: str | Path | None = None,
              config: SceneConfig = SceneConfig(), overwrite: bool = False,
-             progress: bool = True, workers: int | None = None) -> Path:
+             progress: bool = True, workers: int | None = None,
+             hold_out_styles: bool = True) -> Path:
     """Write a real-like image set (module docstring format) and return its directory.
 
     ``workers`` processes render the instances (1: in this process; None: min(2, CPUs),
@@ -335,15 +357,19 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     need an ``if __name__ == "__main__":`` guard (workers are spawned and import them).
     Chair, 96 px, 400 images, 2 cores already saturated by other jobs (load 6-9): 1
     worker 8.7-9.8 images/s, 2 workers 6.8-9.3 images/s (about 19 CPU-s either way; the
-    gain needs idle cores, not measured here).
+    gain needs idle cores, not measured here). ``hold_out_styles`` False draws every
+    split's instances from all of the family's styles (``instance_params``).
 
     Raises:
-      ValueError: for bad sizes or ``workers`` (0, negative, not an integer).
+      ValueError: for bad sizes or ``workers`` (0, negative, not an integer), or a
+        ``test_ood`` fraction with ``hold_out_styles`` False.
     """
     family = get_family(category)
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
+    if not hold_out_styles and len(config.split_fractions) > 3 and config.split_fractions[3]:
+        raise ValueError(_NO_OOD_WITHOUT_HOLD_OUT)
     auto, workers = workers is None, parallel.resolve_workers(workers)
     root = Path(out_dir)
     wanted = {"category": category, "num_images": int(num_images),
@@ -351,6 +377,8 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
               "backgrounds_dir": None if backgrounds_dir is None else str(backgrounds_dir),
               "scene": dataclasses.asdict(config), "format_version": FORMAT_VERSION,
               "shape_version": get_family(category).version}
+    if not hold_out_styles:  # only then, so that sets made before the option still match
+        wanted["hold_out_styles"] = False
     wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
     if _prepare_dir(root, wanted, overwrite):
         return root
@@ -365,9 +393,7 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
                    else None)
     side = int(round(config.render_scale * image_size))
     focal = render.focal_to_fit(side, distance=config.distance_range[0], fill=0.95)
-    params = [family.sample_params(np.random.default_rng([seed, inst_id, 0]),
-                                   held_out=bool(splits[inst_id] == "test_ood"))
-              for inst_id in range(num_instances)]
+    params = instance_params(family, splits, seed, hold_out_styles)
     chunks: list[dict[str, np.ndarray] | None] = []
     for inst_id in range(num_instances):  # finished instances of an interrupted run
         first, last = inst_id * views, min((inst_id + 1) * views, num_images)
@@ -411,7 +437,8 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
         "tool": TOOL, "config": wanted, "complete": True, "category": category,
         "image_size": image_size, "seed": seed, "num_images": num_images, "num_instances": num_instances,
         "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
-        "held_out_styles": list(family.held_out_styles), "instance_params": params})
+        "held_out_styles": list(family.held_out_styles) if hold_out_styles else [],
+        "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
     remove_matching(root / "chunks", _WRITTEN["chunks"])
     return root
