@@ -8,6 +8,7 @@ no model is run.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -31,12 +32,31 @@ def _split(root: str, split: str) -> tuple[synthetic_format.SyntheticDataset, np
         data.category, data.meta["instance_params"], data.annotations["instance"])
 
 
+@dataclasses.dataclass(frozen=True)
+class SplitErrors:
+    """One split's per-image errors (B,) in degrees, plain and up to symmetry, and the true
+    angles (B, 3) that pair them with another run's."""
+
+    plain: np.ndarray
+    symmetric: np.ndarray
+    true: np.ndarray
+
+
 def _acc(errors: np.ndarray) -> float:
     return float(np.mean(errors < THRESHOLD_DEG))
 
 
 def rescore_workdir(workdir: str) -> dict[str, dict[str, Any]]:
-    """{split: {"n", "plain" (MedErr, Acc_pi/6), "symmetry_aware"
+    """``rescore_with_errors(workdir)``'s scores alone."""
+    return rescore_with_errors(workdir)[0]
+
+
+def rescore_with_errors(workdir: str
+                        ) -> tuple[dict[str, dict[str, Any]], dict[str, SplitErrors]]:
+    """The scores, and each split's per-image errors for paired comparisons
+    (``paired_differences``).
+
+    The scores: {split: {"n", "plain" (MedErr, Acc_pi/6), "symmetry_aware"
     (``scoring.symmetry_aware_scores``), "by_style" {style: {"n", "symmetric_fraction",
     "acc_pi_6", "acc_pi_6_symmetry_aware"}}}} for every scored split of a synthetic set; the
     shifted splits add "ratio" and "ratio_symmetry_aware", their Acc_pi/6 over the in-family
@@ -67,7 +87,7 @@ def rescore_workdir(workdir: str) -> dict[str, dict[str, Any]]:
         sym_errors, sym = scoring.symmetry_aware_scores(pred, orders)
         styles = np.array([family.style_of(params[i]) for i in instances])
         errors = pred["error_deg"]
-        errors_of[split] = errors, sym_errors
+        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"])
         out[split] = {
             "n": int(errors.size),
             "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},
@@ -82,13 +102,66 @@ def rescore_workdir(workdir: str) -> dict[str, dict[str, Any]]:
         raise ValueError(f"{workdir}: no scored split (report/<split>_predictions.npz); "
                          "run experiments.evaluate first")
     if "test" in errors_of:  # each shifted split's Acc_pi/6 over the in-family one's
-        base, base_sym = errors_of["test"]
-        for split, (errors, sym_errors) in errors_of.items():
-            if split != "test" and errors.size > 1 and base.size > 1:
-                out[split]["ratio"] = bootstrap.accuracy_ratio(errors, base)
-                out[split]["ratio_symmetry_aware"] = bootstrap.accuracy_ratio(sym_errors,
-                                                                              base_sym)
+        base = errors_of["test"]
+        for split, e in errors_of.items():
+            if split != "test" and e.plain.size > 1 and base.plain.size > 1:
+                out[split]["ratio"] = bootstrap.accuracy_ratio(e.plain, base.plain)
+                out[split]["ratio_symmetry_aware"] = bootstrap.accuracy_ratio(
+                    e.symmetric, base.symmetric)
+    return out, errors_of
+
+
+def paired_differences(errors: dict[str, SplitErrors], reference: dict[str, SplitErrors]
+                       ) -> dict[str, dict[str, Any]]:
+    """A workdir minus a reference workdir, paired on the images both scored (95% paired
+    bootstrap): per split the Acc_pi/6 difference, plain and up to symmetry ("acc_pi_6",
+    "acc_pi_6_symmetry_aware": ``bootstrap.paired_difference``'s entry), and for each shifted
+    split the difference of the two models' ratios to their in-family Acc_pi/6 ("ratio",
+    "ratio_symmetry_aware": ``bootstrap.paired_ratio_difference``). Splits that only one
+    scored are left out.
+
+    Raises:
+      ValueError: when a split's images differ between the two (other data).
+    """
+    out = {}
+    for split in [s for s in errors if s in reference]:
+        e, r = errors[split], reference[split]
+        if e.true.shape != r.true.shape or not np.allclose(e.true, r.true, atol=1e-3):
+            raise ValueError(f"split {split!r} holds other images in the two workdirs: a "
+                             "paired comparison needs runs on the same data (data.root)")
+        out[split] = {
+            "n": int(e.plain.size),
+            "acc_pi_6": bootstrap.paired_difference(e.plain, r.plain)["acc_pi_6"],
+            "acc_pi_6_symmetry_aware": bootstrap.paired_difference(
+                e.symmetric, r.symmetric)["acc_pi_6"]}
+        if split != "test" and "test" in errors and "test" in reference:
+            base_e, base_r = errors["test"], reference["test"]
+            out[split]["ratio"] = bootstrap.paired_ratio_difference(
+                e.plain, base_e.plain, r.plain, base_r.plain)
+            out[split]["ratio_symmetry_aware"] = bootstrap.paired_ratio_difference(
+                e.symmetric, base_e.symmetric, r.symmetric, base_r.symmetric)
     return out
+
+
+def _difference_cell(d: dict[str, Any] | None) -> str:
+    if not d or d["difference"] is None:
+        return "n/a"
+    return f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
+
+
+def format_paired_table(reference: str, differences: dict[str, dict[str, dict[str, Any]]]
+                        ) -> str:
+    """Markdown: each workdir minus ``reference`` (``paired_differences``), per split."""
+    lines = [f"Minus {reference}, paired on the same images (95% paired bootstrap):", "",
+             "| workdir | split | n | Acc_pi/6 | up to symmetry | ratio to test | "
+             "up to symmetry: ratio |", "|---|---|---:|---|---|---|---|"]
+    for workdir, splits in differences.items():
+        for split, d in splits.items():
+            lines.append(f"| {workdir} | {split} | {d['n']} | {_difference_cell(d['acc_pi_6'])} "
+                         f"| {_difference_cell(d['acc_pi_6_symmetry_aware'])} | "
+                         f"{_difference_cell(d.get('ratio'))} | "
+                         f"{_difference_cell(d.get('ratio_symmetry_aware'))} |")
+    return "\n".join(lines) + "\n"
 
 
 def _ratio_cell(r: dict[str, Any] | None) -> str:

@@ -116,6 +116,47 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
     return {"ratio": float(ratio(a, b)), "low": low, "high": high}
 
 
+def paired_ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLike,
+                            base_b: ArrayLike, *,
+                            threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"],
+                            level: float = 0.95, num_resamples: int = 2000, seed: int = 0
+                            ) -> dict[str, float | None]:
+    """How much better model A keeps its accuracy on a shifted split than model B:
+    Acc(shifted_a) / Acc(base_a) minus Acc(shifted_b) / Acc(base_b), at ``threshold_deg``.
+
+    Args:
+      shifted_a, shifted_b: (S,) errors in degrees of A and B on the SAME shifted images.
+      base_a, base_b: (N,) errors of A and B on the same in-family images.
+    Returns:
+      ``{"difference", "low", "high"}``, the percentile-bootstrap interval from resampling
+      each image set on its own and both models' errors on an image together (paired); all
+      None when a model has no error below the threshold in-family.
+    """
+    sa, sb = _errors("shifted_a", shifted_a), _errors("shifted_b", shifted_b)
+    ba, bb = _errors("base_a", base_a), _errors("base_b", base_b)
+    if sa.shape != sb.shape or ba.shape != bb.shape:
+        raise ValueError(f"paired errors need the same images: shifted {sa.shape} and "
+                         f"{sb.shape}, in-family {ba.shape} and {bb.shape}")
+    if not (np.any(ba < threshold_deg) and np.any(bb < threshold_deg)):
+        return {"difference": None, "low": None, "high": None}
+    shifted_hits = np.stack([sa, sb]) < threshold_deg  # (2, S)
+    base_hits = np.stack([ba, bb]) < threshold_deg  # (2, N)
+
+    def difference(shifted_acc: np.ndarray, base_acc: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = shifted_acc / np.where(base_acc > 0, base_acc, np.nan)
+        return ratio[0] - ratio[1]
+
+    rng = np.random.default_rng(seed)
+    s_idx = rng.integers(0, sa.size, (num_resamples, sa.size))
+    b_idx = rng.integers(0, ba.size, (num_resamples, ba.size))
+    draws = difference(shifted_hits[:, s_idx].mean(-1), base_hits[:, b_idx].mean(-1))
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.nanpercentile(draws, [tail, 100.0 - tail])
+    point = difference(shifted_hits.mean(-1), base_hits.mean(-1))
+    return {"difference": float(point), "low": float(low), "high": float(high)}
+
+
 def _seeded_arrays(*arrays: ArrayLike) -> list[np.ndarray]:
     out = [np.asarray(x, np.float64) for x in arrays]
     if out[0].ndim != 2 or any(x.shape != out[0].shape for x in out):

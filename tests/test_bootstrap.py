@@ -129,3 +129,45 @@ def test_accuracy_ratio_of_two_image_sets():
     assert r["low"] <= r["ratio"] <= r["high"]
     assert accuracy_ratio(a, np.array([40.0, 50.0])) == {"ratio": None, "low": None,
                                                          "high": None}
+
+
+def test_paired_ratio_difference_by_hand_and_its_symmetries():
+    from mvkp_jax.bootstrap import paired_ratio_difference
+
+    shifted_a = np.array([5.0, 10.0, 50.0, 90.0])          # Acc_pi/6 0.5
+    base_a = np.array([1.0, 2.0, 3.0, 4.0, 100.0])         # 0.8
+    shifted_b = np.array([5.0, 60.0, 50.0, 90.0])          # 0.25
+    base_b = np.array([1.0, 2.0, 3.0, 40.0, 100.0])        # 0.6
+    d = paired_ratio_difference(shifted_a, base_a, shifted_b, base_b, num_resamples=500)
+    assert d["difference"] == pytest.approx(0.5 / 0.8 - 0.25 / 0.6)
+    assert d["low"] <= d["difference"] <= d["high"]
+    swapped = paired_ratio_difference(shifted_b, base_b, shifted_a, base_a, num_resamples=500)
+    assert swapped["difference"] == pytest.approx(-d["difference"])
+    assert (swapped["low"], swapped["high"]) == pytest.approx((-d["high"], -d["low"]))
+    same = paired_ratio_difference(shifted_a, base_a, shifted_a, base_a, num_resamples=200)
+    assert same == {"difference": 0.0, "low": 0.0, "high": 0.0}  # paired: no noise at all
+    assert paired_ratio_difference(shifted_a, np.array([40.0, 50.0]), shifted_b,
+                                   np.array([1.0, 50.0]))["difference"] is None
+    with pytest.raises(ValueError, match="same images"):
+        paired_ratio_difference(shifted_a, base_a, shifted_b[:3], base_b)
+
+
+def test_paired_ratio_difference_covers_the_true_value():
+    """Two models' hits drawn at known rates, correlated per image: the 95% interval covers
+    the true difference of ratios about 95% of the time."""
+    from mvkp_jax.bootstrap import paired_ratio_difference
+
+    rng = np.random.default_rng(0)
+    rates = {"shifted": (0.5, 0.45), "base": (0.7, 0.6)}
+    truth = 0.5 / 0.7 - 0.45 / 0.6
+    covered = []
+    for trial in range(150):
+        errors = {}
+        for name, (pa, pb) in rates.items():
+            u = rng.random(300)  # one draw per image for both models: correlated hits
+            errors[name] = (np.where(u < pa, 10.0, 90.0), np.where(u < pb, 10.0, 90.0))
+        d = paired_ratio_difference(errors["shifted"][0], errors["base"][0],
+                                    errors["shifted"][1], errors["base"][1],
+                                    num_resamples=400, seed=trial)
+        covered.append(d["low"] <= truth <= d["high"])
+    assert 0.88 <= np.mean(covered) <= 0.995

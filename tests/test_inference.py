@@ -1,7 +1,11 @@
 """PoseEstimator on both kinds of workdir: one restore path, predict_files, the confidence."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import jax.numpy as jnp
@@ -174,6 +178,31 @@ def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
     assert d["difference"] == pytest.approx(np.mean(saved["error_deg"] < 30.0)
                                             - np.mean(plain < 30.0))
     assert d["low"] <= d["difference"] <= d["high"]
+
+
+def test_symmetry_gap_pairs_the_baseline_with_the_method(workdirs, tmp_path):
+    """The CLI on two runs of the same data: the second's paired differences are what their
+    saved errors give, and nothing in the workdirs changes."""
+    repo = Path(__file__).resolve().parents[1]
+    method, baseline = workdirs["method"], workdirs["baseline"]
+    files = {p: p.stat().st_mtime_ns for w in (method, baseline) for p in w.rglob("*")
+             if p.is_file()}
+    out = subprocess.run([sys.executable, "-m", "experiments.symmetry_gap",
+                          f"--workdirs={method},{baseline}", f"--output={tmp_path / 'gap.md'}"],
+                         cwd=repo, env={**os.environ, "PYTHONPATH": str(repo)},
+                         capture_output=True, text=True, check=False, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert {p: p.stat().st_mtime_ns for w in (method, baseline) for p in w.rglob("*")
+            if p.is_file()} == files
+    result = json.loads((tmp_path / "gap.json").read_text())
+    assert result["paired"]["reference"] == str(method)
+    d = result["paired"]["differences"][str(baseline)]
+    for split in ("test", "test_ood"):
+        acc = [np.mean(load_predictions(w, split)["error_deg"] < 30.0)
+               for w in (baseline, method)]
+        assert d[split]["acc_pi_6"]["difference"] == pytest.approx(acc[0] - acc[1])
+    assert "ratio_symmetry_aware" in d["test_ood"]
+    assert f"Minus {method}" in (tmp_path / "gap.md").read_text()
 
 
 def test_a_calibration_fitted_with_the_other_flip_setting_is_not_applied(workdirs):
