@@ -42,6 +42,11 @@ class SplitErrors:
     true: np.ndarray
 
 
+def _same_images(true_a: np.ndarray, true_b: np.ndarray) -> bool:
+    """Whether two (B, 3) arrays of true angles are those of the same images, in order."""
+    return true_a.shape == true_b.shape and np.allclose(true_a, true_b, atol=1e-3)
+
+
 def _acc(errors: np.ndarray) -> float:
     return float(np.mean(errors < THRESHOLD_DEG))
 
@@ -79,8 +84,7 @@ def rescore_with_errors(workdir: str
         pred = load_predictions(workdir, split)
         data, orders = _split(str(root), split)
         ann, params = data.annotations, data.meta["instance_params"]
-        if len(ann["angles"]) != len(pred["true"]) or not np.allclose(
-                ann["angles"], pred["true"], atol=1e-3):
+        if not _same_images(ann["angles"], pred["true"]):
             raise ValueError(f"{predictions_path(workdir, split)} does not match the images of "
                              f"split {split!r} in {root}: score the workdir again")
         instances = ann["instance"]
@@ -126,7 +130,7 @@ def paired_differences(errors: dict[str, SplitErrors], reference: dict[str, Spli
     out = {}
     for split in [s for s in errors if s in reference]:
         e, r = errors[split], reference[split]
-        if e.true.shape != r.true.shape or not np.allclose(e.true, r.true, atol=1e-3):
+        if not _same_images(e.true, r.true):
             raise ValueError(f"split {split!r} holds other images in the two workdirs: a "
                              "paired comparison needs runs on the same data (data.root)")
         out[split] = {
