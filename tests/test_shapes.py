@@ -330,3 +330,53 @@ def test_backless_styles_mark_back_corners_absent():
     stool = next(s for s in stools if s.absent)
     np.testing.assert_array_equal(stool.keypoint_exists(), np.arange(10) < 8)
     assert template_instance("chair").absent == ()
+
+
+def _chair_with(predicate, seed: int):
+    """An in-family chair whose parameters satisfy ``predicate``, from a fixed seed."""
+    family, rng = get_family("chair"), np.random.default_rng([seed, 98])
+    for _ in range(500):
+        p = family.sample_params(rng, held_out=False)
+        if predicate(p):
+            return family.build(p)
+    raise AssertionError("no such chair in 500 samples")
+
+
+@pytest.mark.parametrize("style", ["standard", "bentwood"])
+def test_round_seats_and_bar_heights_keypoints_on_rendered_object(style):
+    """The in-family round (bistro) seats and bar heights: seat corners on the rim at 45
+    degrees, feet on the floor, every keypoint on the rendered object."""
+    from mvkp_jax.render import Renderer
+
+    def round_seat(p):
+        return p["style"] == style and p.get("seat_shape") == "round"
+
+    cases = [_chair_with(round_seat, seed) for seed in (0, 1)]
+    if style == "standard":
+        cases += [_chair_with(lambda p: p["style"] == style and p["seat_height"] > 0.6, seed)
+                  for seed in (0, 1)]
+    with Renderer(96, 96, smooth=True) as renderer:
+        for inst in cases:
+            check_keypoints_on_rendered_object(inst, renderer)
+            assert surface_components(inst.mesh) == 1, inst.params
+    for inst in cases[:2]:
+        seat = inst.keypoints[4:8]
+        centre = seat.mean(axis=0)
+        # A round seat's four corners: equal distance from its centre, square in plan view.
+        radii = np.linalg.norm((seat - centre)[:, [0, 2]], axis=1)
+        np.testing.assert_allclose(radii, radii[0], rtol=1e-6)
+        np.testing.assert_allclose(np.abs((seat - centre)[:, 0]), np.abs((seat - centre)[:, 2]),
+                                   rtol=1e-6)
+        assert not inst.params["arms"] and not inst.params["cushion"]
+
+
+def test_seat_variants_only_in_family_styles_that_have_them():
+    family, rng = get_family("chair"), np.random.default_rng(5)
+    draws = [family.sample_params(rng, held_out=False) for _ in range(600)]
+    round_styles = {p["style"] for p in draws if p.get("seat_shape") == "round"}
+    bar_styles = {p["style"] for p in draws if p["seat_height"] > 0.6}
+    assert round_styles == {"standard", "bentwood"}
+    assert bar_styles == {"standard"}
+    bentwood = [p for p in draws if p["style"] == "bentwood"]
+    share = np.mean([p.get("seat_shape") == "round" for p in bentwood])
+    assert 0.3 < share < 0.7, share  # half of them, 600 draws: about 70 bentwood chairs
