@@ -7,6 +7,8 @@
 ``--stage=descriptor`` scores the trained stage-1 encoder again on the test split and rewrites
 <workdir>/descriptor_report/ (PCK, keypoint and part identity, view distinctness, the
 azimuth-gap tables and limits.png): for a run made before the report gained a measurement.
+A synthetic set's shifted splits (held-out styles, held-out appearance) are scored with it:
+their PCK and keypoint identity, and each one's ratio to the in-family test split.
 
 User errors (no such workdir, an unfinished or corrupt one) end as one line and exit status 2.
 """
@@ -24,7 +26,7 @@ _WORKDIR = flags.DEFINE_string("workdir", None, "A trained experiment's workdir.
 _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split to evaluate on.")
 _STAGE = flags.DEFINE_enum("stage", "pose", ["pose", "descriptor"],
                            "pose: the finished model's pose report; descriptor: the stage-1 "
-                           "descriptor report (test split).")
+                           "descriptor report (test split, and each shifted split against it).")
 _FLIP = flags.DEFINE_bool("test_time_flip", None,
                           "Predict from each image and its left-right mirror "
                           "(mvkp_jax.test_time_flip); unset: the workdir config's "
@@ -43,7 +45,9 @@ def main(argv):
     with WorkdirLock(_WORKDIR.value):  # not while a training run writes the same workdir
         if _STAGE.value == "descriptor":
             if _SPLIT.value != "test":
-                raise app.UsageError("--stage=descriptor scores the test split only")
+                raise app.UsageError("--stage=descriptor scores the test split and every "
+                                     "shifted split together (its report's 'By test "
+                                     "split'): leave --split out")
             print(_descriptor_report(_WORKDIR.value))
             return
         report = evaluation.evaluate_workdir(_WORKDIR.value, split=_SPLIT.value,

@@ -24,6 +24,11 @@ And what limits them:
   ``keypoint_identity_nearest_view`` counts only each query's nearest template view (within
   180 / m degrees of it), the map stage 2 can trust most.
 
+On a synthetic set with shifted test splits (held-out styles, held-out appearance),
+``score_encoder`` also reports PCK and keypoint identity on each of them, and each
+statistic's ratio to the in-family test split (``by_split``): the stage-1 side of the
+generalisation gap.
+
 ``evaluate_descriptors`` computes them from an encode function; ``write_descriptor_report``
 writes ``report.json``, ``report.md``, ``per_image.npz`` (for paired comparisons) and
 ``maps.png`` (maps over test images with the true keypoint marked, one colour scale).
@@ -277,6 +282,73 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     return metrics, per_image
 
 
+# (statistic in the metrics, its per-image hits and counts in per_image)
+SPLIT_STATISTICS = {f"pck_{t:g}": (f"pck_{t:g}_hits", "pck_count") for t in PCK_THRESHOLDS}
+SPLIT_STATISTICS["keypoint_identity"] = ("identity_hits", "identity_count")
+
+
+def _pooled_ratio_of_splits(hits_a: np.ndarray, counts_a: np.ndarray, hits_b: np.ndarray,
+                            counts_b: np.ndarray, seed: int, level: float = 0.95
+                            ) -> dict[str, float]:
+    """(sum(hits_a) / sum(counts_a)) / (sum(hits_b) / sum(counts_b)) over images (B_a,) and
+    (B_b,) of two independent image sets, with a percentile-bootstrap interval that
+    resamples each set's images on its own."""
+    def pooled(h, c, idx):
+        return h[idx].sum(-1) / np.maximum(c[idx].sum(-1), 1e-12)
+
+    def ratio(ia, ib, axis=-1):
+        ia, ib = ia.astype(np.int64), ib.astype(np.int64)
+        return pooled(hits_a, counts_a, ia) / np.maximum(pooled(hits_b, counts_b, ib), 1e-12)
+
+    a_idx, b_idx = np.arange(len(hits_a)), np.arange(len(hits_b))
+    value = float(ratio(a_idx, b_idx))
+    if min(len(a_idx), len(b_idx)) < 2:
+        return {"value": value, "low": float("nan"), "high": float("nan")}
+    res = stats.bootstrap((a_idx, b_idx), ratio, paired=False, vectorized=True, axis=-1,
+                          n_resamples=2000, confidence_level=level, method="percentile",
+                          rng=np.random.default_rng(seed))
+    return {"value": value, "low": float(res.confidence_interval.low),
+            "high": float(res.confidence_interval.high)}
+
+
+def split_summary(metrics: Mapping[str, Any], per_image: Mapping[str, np.ndarray],
+                  base_per_image: Mapping[str, np.ndarray], seed: int) -> dict[str, Any]:
+    """A shifted split's headline statistics (``SPLIT_STATISTICS``) from its
+    ``evaluate_descriptors`` output, and each one's ratio to the in-family test split's
+    (``base_per_image``: that split's per-image hits and counts) with a 95% interval."""
+    out: dict[str, Any] = {"num_images": metrics["num_images"],
+                           "num_points": metrics["num_points"]}
+    for name, (hits, counts) in SPLIT_STATISTICS.items():
+        out[name] = {k: metrics[name][k] for k in ("value", "low", "high")}
+        out[f"{name}_ratio"] = _pooled_ratio_of_splits(
+            np.asarray(per_image[hits]), np.asarray(per_image[counts]),
+            np.asarray(base_per_image[hits]), np.asarray(base_per_image[counts]), seed)
+    return out
+
+
+def _format_by_split(metrics: Mapping[str, Any]) -> list[str]:
+    by_split = metrics.get("by_split")
+    if not by_split:
+        return []
+    lines = ["", "By test split: each statistic, and its ratio to the in-family test split "
+             "(95% intervals resample each split's images):", "",
+             "| split | images | " + " | ".join(SPLIT_STATISTICS) + " | "
+             + " | ".join(f"{k} ratio" for k in SPLIT_STATISTICS) + " |",
+             "|---|---:|" + "---:|" * (2 * len(SPLIT_STATISTICS))]
+
+    def cell(v):
+        return f"{v['value']:.3f} [{v['low']:.3f}, {v['high']:.3f}]"
+
+    base = "| test | {} | ".format(metrics["num_images"]) + " | ".join(
+        cell(metrics[k]) for k in SPLIT_STATISTICS) + " |" + " |" * len(SPLIT_STATISTICS)
+    lines.append(base)
+    for split, s in by_split.items():
+        lines.append(f"| {split} | {s['num_images']} | "
+                     + " | ".join(cell(s[k]) for k in SPLIT_STATISTICS) + " | "
+                     + " | ".join(cell(s[f"{k}_ratio"]) for k in SPLIT_STATISTICS) + " |")
+    return lines
+
+
 def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report") -> str:
     summary = (f"{metrics['num_images']} held-out test images, {metrics['num_points']} skeleton "
                f"points; {metrics['num_views']} template views. 95% bootstrap intervals over "
@@ -306,6 +378,7 @@ def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report"
                   "brackets):", "", "| gap | keypoint identity | PCK@8 |", "|---|---:|---:|"]
         lines += [f"| {edges[b]:g}-{edges[b + 1]:g} | {cell(by_view[b])} | {cell(pck[b])} |"
                   for b in range(len(by_view))]
+    lines += _format_by_split(metrics)
     return "\n".join(lines) + "\n"
 
 
@@ -431,14 +504,22 @@ def evaluate_descriptor_workdir(config, workdir: str | Path, data, graphdef, sta
 def score_encoder(config, workdir: str | Path, data, encode: Callable[[jax.Array], jax.Array]
                   ) -> dict[str, Any]:
     """``evaluate_descriptor_workdir`` for any encode function: images (B, H, W, 3) ->
-    unit-norm descriptor maps (B, h, w, d)."""
+    unit-norm descriptor maps (B, h, w, d). The test split, and each shifted split of the
+    data (``data.extra``) summarised under ``metrics["by_split"]`` (``split_summary``)."""
     from mvkp_jax.models.encoder import DescriptorEncoder
 
+    def evaluate(split: str):
+        return evaluate_descriptors(
+            encode, data.split_arrays(split), data.template_pool, data.template_views,
+            category=str(config.category), stride=DescriptorEncoder.stride,
+            temperature=float(config.model.correspondence.temperature), seed=int(config.seed))
+
     test = data.split_arrays("test")
-    metrics, per_image = evaluate_descriptors(
-        encode, test, data.template_pool, data.template_views, category=str(config.category),
-        stride=DescriptorEncoder.stride, temperature=float(config.model.correspondence.temperature),
-        seed=int(config.seed))
+    metrics, per_image = evaluate("test")
+    if data.extra:
+        metrics["by_split"] = {split: split_summary(*evaluate(split), per_image,
+                                                    int(config.seed))
+                               for split in data.extra}
     write_descriptor_report(wd.descriptor_report_dir(workdir), metrics, per_image, test=test,
                             views=data.template_views, category=str(config.category))
     return metrics

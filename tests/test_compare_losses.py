@@ -65,6 +65,15 @@ def test_compare_writes_its_table_with_an_import_path_loss(tmp_path):
     assert after["pck_8"] == pytest.approx(before["pck_8"])
     assert after["confusion"] == before["confusion"]
     assert after["part_identity"] == pytest.approx(before["part_identity"])
+    # The smoke set's shifted splits are scored too, each against the in-family test split.
+    assert set(after["by_split"]) == {"test_ood", "test_appearance"}
+    for split, summary in after["by_split"].items():
+        assert summary["num_images"] > 0
+        for name in ("pck_8", "keypoint_identity"):
+            if after[name]["value"] > 0:
+                assert summary[f"{name}_ratio"]["value"] == pytest.approx(
+                    summary[name]["value"] / after[name]["value"])
+    assert "| test_ood |" in (report.parent / "report.md").read_text()
 
 
 def test_bad_import_path_fails_before_training(tmp_path):

@@ -116,3 +116,44 @@ def test_evaluate_descriptors_on_label_encoders(labelling):
     # One nearest view per image: its count is a third of all.
     assert per_image["identity_nearest_count"].sum() * 3 == per_image["identity_count"].sum()
     assert sum(e["count"] for e in metrics["identity_by_view_gap"]) == confusion.sum()
+
+
+def test_pooled_ratio_of_splits_hand_values():
+    # Split a pools 4/6 over its two images, split b 2/8 (both of its images 1/4).
+    ratio = descriptor_report._pooled_ratio_of_splits(
+        np.array([1, 3]), np.array([2, 4]), np.array([1, 1]), np.array([4, 4]), seed=0)
+    assert ratio["value"] == pytest.approx((4 / 6) / 0.25)
+    # Resampling a's images gives 1/2, 4/6 or 3/4 over b's fixed 1/4: ratios 2, 8/3 and 3.
+    assert 2.0 <= ratio["low"] < ratio["value"] < ratio["high"] <= 3.0
+    same = descriptor_report._pooled_ratio_of_splits(
+        np.array([1, 3, 2]), np.array([2, 4, 5]), np.array([1, 3, 2]), np.array([2, 4, 5]), 0)
+    assert same["value"] == 1.0 and same["low"] < 1.0 < same["high"]
+
+
+def test_split_summary_ratios_and_markdown():
+    """A part-only encoder on the shifted split against a perfect one in family: the
+    summary's identity ratio is the part encoder's identity (the base's is 1)."""
+    schema = get_schema("chair")
+    part = descriptor_report.part_of(schema.part_groups, schema.num_keypoints)
+    rng = np.random.default_rng(1)
+    scored = {}
+    for name, labels in (("keypoint", np.arange(schema.num_keypoints) + 1),
+                         ("part", part + 1)):
+        test = _scene(rng, 10, labels, rng.uniform(0, 360, 10))
+        views = _scene(rng, 3, labels, [0.0, 120.0, 240.0])
+        pool = _scene(rng, 4, labels, [0.0, 90.0, 180.0, 270.0])
+        scored[name] = descriptor_report.evaluate_descriptors(
+            jax.jit(_label_encoder(int(labels.max()))), test, pool, views, category="chair",
+            stride=STRIDE, temperature=0.05)
+    base_metrics, base_per_image = scored["keypoint"]
+    summary = descriptor_report.split_summary(*scored["part"], base_per_image, seed=0)
+    part_identity = scored["part"][0]["keypoint_identity"]["value"]
+    assert base_metrics["keypoint_identity"]["value"] == 1.0
+    assert summary["keypoint_identity_ratio"]["value"] == pytest.approx(part_identity)
+    assert summary["keypoint_identity"]["value"] == part_identity
+    assert summary["num_images"] == 10
+    markdown = descriptor_report.format_markdown({**base_metrics,
+                                                  "by_split": {"test_ood": summary}})
+    row = next(line for line in markdown.splitlines() if line.startswith("| test_ood |"))
+    assert f"{part_identity:.3f}" in row
+    assert "By test split" in markdown
