@@ -9,11 +9,13 @@ to 180 degrees. This re-scores each workdir's saved test predictions
 ``test_appearance``) against the nearest pose that looks the same (``mvkp_jax.shapes.symmetry``,
 ``metrics.symmetric_pose_errors_deg``), beside the plain scores and per style, so the
 out-of-family gap can be split into the models that are ambiguous and those that are not.
-With several workdirs on the same data (e.g. the method and the direct baseline, or two
-ablation variants), each later one is also compared with the first, paired on the same
-images: its Acc_pi/6 difference per split, plain and up to symmetry, and the difference of
-the two models' shifted-split ratios to their in-family Acc_pi/6 (the generalisation gap),
-all with 95% paired-bootstrap intervals.
+With several workdirs (e.g. the method and the direct baseline, or two ablation variants),
+each later one is also compared with the first: its Acc_pi/6 difference per split, plain and
+up to symmetry, and the difference of the two models' shifted-split ratios to their
+in-family Acc_pi/6 (the generalisation gap), all with 95% bootstrap intervals. A split both
+scored on the same images (same angles and models; on the same data, all of them) is paired
+on them; a split with other images (another data set, e.g. another generator version whose
+held-out split alone is shared) resamples each run's images on its own, and says so.
 
 No model is run and nothing in the workdirs is written. ``--output`` (markdown) and the same
 name with ``.json`` (``{"scores": {workdir: ...}, "paired": {"reference": first,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 from typing import Any
 
 import numpy as np
@@ -34,12 +35,22 @@ def _split(root: str, split: str) -> tuple[synthetic_format.SyntheticDataset, np
 
 @dataclasses.dataclass(frozen=True)
 class SplitErrors:
-    """One split's per-image errors (B,) in degrees, plain and up to symmetry, and the true
-    angles (B, 3) that pair them with another run's."""
+    """One split's per-image errors (B,) in degrees, plain and up to symmetry, and what pairs
+    them with another run's: the true angles (B, 3) and each image's model (B,) as its
+    parameters' JSON (None: not known)."""
 
     plain: np.ndarray
     symmetric: np.ndarray
     true: np.ndarray
+    models: np.ndarray | None = None
+
+    def same_images(self, other: "SplitErrors") -> bool:
+        """Whether ``other`` scored the same images in the same order (same angles, and the
+        same models where both know them: two generator versions can share the angles)."""
+        if not _same_images(self.true, other.true):
+            return False
+        return (self.models is None or other.models is None
+                or np.array_equal(self.models, other.models))
 
 
 def _same_images(true_a: np.ndarray, true_b: np.ndarray) -> bool:
@@ -91,7 +102,8 @@ def rescore_with_errors(workdir: str
         sym_errors, sym = scoring.symmetry_aware_scores(pred, orders)
         styles = np.array([family.style_of(params[i]) for i in instances])
         errors = pred["error_deg"]
-        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"])
+        models = np.array([json.dumps(params[i], sort_keys=True) for i in instances])
+        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models)
         out[split] = {
             "n": int(errors.size),
             "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},
@@ -117,33 +129,31 @@ def rescore_with_errors(workdir: str
 
 def paired_differences(errors: dict[str, SplitErrors], reference: dict[str, SplitErrors]
                        ) -> dict[str, dict[str, Any]]:
-    """A workdir minus a reference workdir, paired on the images both scored (95% paired
-    bootstrap): per split the Acc_pi/6 difference, plain and up to symmetry ("acc_pi_6",
-    "acc_pi_6_symmetry_aware": ``bootstrap.paired_difference``'s entry), and for each shifted
+    """A workdir minus a reference workdir (95% bootstrap): per split the Acc_pi/6 difference,
+    plain and up to symmetry ("acc_pi_6", "acc_pi_6_symmetry_aware"), and for each shifted
     split the difference of the two models' ratios to their in-family Acc_pi/6 ("ratio",
-    "ratio_symmetry_aware": ``bootstrap.paired_ratio_difference``). Splits that only one
-    scored are left out.
-
-    Raises:
-      ValueError: when a split's images differ between the two (other data).
+    "ratio_symmetry_aware": ``bootstrap.ratio_difference``). Paired on a split where both
+    scored the same images ("paired": True); otherwise (e.g. two generator versions, whose
+    held-out split alone is shared) each run's images are resampled on their own ("paired":
+    False, ``bootstrap.independent_difference``). Splits that only one scored are left out.
     """
+    paired = {split: errors[split].same_images(reference[split])
+              for split in errors if split in reference}
     out = {}
-    for split in [s for s in errors if s in reference]:
+    for split, same in paired.items():
         e, r = errors[split], reference[split]
-        if not _same_images(e.true, r.true):
-            raise ValueError(f"split {split!r} holds other images in the two workdirs: a "
-                             "paired comparison needs runs on the same data (data.root)")
+        difference = bootstrap.paired_difference if same else bootstrap.independent_difference
         out[split] = {
-            "n": int(e.plain.size),
-            "acc_pi_6": bootstrap.paired_difference(e.plain, r.plain)["acc_pi_6"],
-            "acc_pi_6_symmetry_aware": bootstrap.paired_difference(
-                e.symmetric, r.symmetric)["acc_pi_6"]}
-        if split != "test" and "test" in errors and "test" in reference:
+            "n": int(e.plain.size), "n_reference": int(r.plain.size), "paired": same,
+            "acc_pi_6": difference(e.plain, r.plain)["acc_pi_6"],
+            "acc_pi_6_symmetry_aware": difference(e.symmetric, r.symmetric)["acc_pi_6"]}
+        if split != "test" and "test" in paired:
             base_e, base_r = errors["test"], reference["test"]
-            out[split]["ratio"] = bootstrap.paired_ratio_difference(
-                e.plain, base_e.plain, r.plain, base_r.plain)
-            out[split]["ratio_symmetry_aware"] = bootstrap.paired_ratio_difference(
-                e.symmetric, base_e.symmetric, r.symmetric, base_r.symmetric)
+            pairing = {"paired_shifted": same, "paired_base": paired["test"]}
+            out[split]["ratio"] = bootstrap.ratio_difference(
+                e.plain, base_e.plain, r.plain, base_r.plain, **pairing)
+            out[split]["ratio_symmetry_aware"] = bootstrap.ratio_difference(
+                e.symmetric, base_e.symmetric, r.symmetric, base_r.symmetric, **pairing)
     return out
 
 
@@ -156,12 +166,15 @@ def _difference_cell(d: dict[str, Any] | None) -> str:
 def format_paired_table(reference: str, differences: dict[str, dict[str, dict[str, Any]]]
                         ) -> str:
     """Markdown: each workdir minus ``reference`` (``paired_differences``), per split."""
-    lines = [f"Minus {reference}, paired on the same images (95% paired bootstrap):", "",
-             "| workdir | split | n | Acc_pi/6 | up to symmetry | ratio to test | "
-             "up to symmetry: ratio |", "|---|---|---:|---|---|---|---|"]
+    lines = [f"Minus {reference} (95% bootstrap; images 'same': paired on them, 'other': each "
+             "run's images resampled on their own):", "",
+             "| workdir | split | n | images | Acc_pi/6 | up to symmetry | ratio to test | "
+             "up to symmetry: ratio |", "|---|---|---:|---|---|---|---|---|"]
     for workdir, splits in differences.items():
         for split, d in splits.items():
-            lines.append(f"| {workdir} | {split} | {d['n']} | {_difference_cell(d['acc_pi_6'])} "
+            images = "same" if d["paired"] else "other"
+            lines.append(f"| {workdir} | {split} | {d['n']} | {images} | "
+                         f"{_difference_cell(d['acc_pi_6'])} "
                          f"| {_difference_cell(d['acc_pi_6_symmetry_aware'])} | "
                          f"{_difference_cell(d.get('ratio'))} | "
                          f"{_difference_cell(d.get('ratio_symmetry_aware'))} |")

@@ -80,11 +80,33 @@ def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
     if a.shape != b.shape:
         raise ValueError(f"paired errors need the same images: shapes {a.shape} and {b.shape}")
+    return _differences(a, b, paired=True, level=level, num_resamples=num_resamples,
+                        seed=seed)
+
+
+def independent_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float = 0.95,
+                           num_resamples: int = 2000, seed: int = 0
+                           ) -> dict[str, dict[str, float]]:
+    """Metric of A minus metric of B on two DIFFERENT image sets, each resampled on its own
+    (e.g. models trained and tested on two versions of a generator): ``paired_difference``'s
+    output, with the wider interval of unpaired data.
+
+    Args:
+      errors_a, errors_b: (A,) and (B,) errors in degrees.
+    """
+    a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
+    return _differences(a, b, paired=False, level=level, num_resamples=num_resamples,
+                        seed=seed)
+
+
+def _differences(a: np.ndarray, b: np.ndarray, *, paired: bool, level: float,
+                 num_resamples: int, seed: int) -> dict[str, dict[str, float]]:
+    """Each statistic of A minus that of B, with its bootstrap interval."""
     out = {}
     for key, statistic in STATISTICS.items():
         def difference(x, y, axis=-1, statistic=statistic):
             return statistic(x, axis=axis) - statistic(y, axis=axis)
-        low, high = _bootstrap((a, b), difference, paired=True, level=level,
+        low, high = _bootstrap((a, b), difference, paired=paired, level=level,
                                num_resamples=num_resamples, seed=seed)
         out[key] = {"difference": float(difference(a, b)), "low": low, "high": high}
     return out
@@ -117,43 +139,59 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
 
 
 def paired_ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLike,
-                            base_b: ArrayLike, *,
-                            threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"],
-                            level: float = 0.95, num_resamples: int = 2000, seed: int = 0
-                            ) -> dict[str, float | None]:
+                            base_b: ArrayLike, **kwargs) -> dict[str, float | None]:
+    """``ratio_difference`` of two models scored on the SAME shifted images and the same
+    in-family images (both paired)."""
+    return ratio_difference(shifted_a, base_a, shifted_b, base_b, paired_shifted=True,
+                            paired_base=True, **kwargs)
+
+
+def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLike,
+                     base_b: ArrayLike, *, paired_shifted: bool, paired_base: bool,
+                     threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"],
+                     level: float = 0.95, num_resamples: int = 2000, seed: int = 0
+                     ) -> dict[str, float | None]:
     """How much better model A keeps its accuracy on a shifted split than model B:
     Acc(shifted_a) / Acc(base_a) minus Acc(shifted_b) / Acc(base_b), at ``threshold_deg``.
 
     Args:
-      shifted_a, shifted_b: (S,) errors in degrees of A and B on the SAME shifted images.
-      base_a, base_b: (N,) errors of A and B on the same in-family images.
+      shifted_a, shifted_b: (S_a,) and (S_b,) errors in degrees of A and B on a shifted split.
+      base_a, base_b: (N_a,) and (N_b,) errors of A and B on an in-family split.
+      paired_shifted, paired_base: whether A and B scored the same images (in the same order)
+        on that split; then both models' errors on an image are resampled together, else
+        each model's images on their own.
     Returns:
       ``{"difference", "low", "high"}``, the percentile-bootstrap interval from resampling
-      each image set on its own and both models' errors on an image together (paired); all
-      None when a model has no error below the threshold in-family.
+      each image set on its own; all None when a model has no error below the threshold
+      in-family.
     """
     sa, sb = _errors("shifted_a", shifted_a), _errors("shifted_b", shifted_b)
     ba, bb = _errors("base_a", base_a), _errors("base_b", base_b)
-    if sa.shape != sb.shape or ba.shape != bb.shape:
+    if (paired_shifted and sa.shape != sb.shape) or (paired_base and ba.shape != bb.shape):
         raise ValueError(f"paired errors need the same images: shifted {sa.shape} and "
                          f"{sb.shape}, in-family {ba.shape} and {bb.shape}")
     if not (np.any(ba < threshold_deg) and np.any(bb < threshold_deg)):
         return {"difference": None, "low": None, "high": None}
-    shifted_hits = np.stack([sa, sb]) < threshold_deg  # (2, S)
-    base_hits = np.stack([ba, bb]) < threshold_deg  # (2, N)
+    rng = np.random.default_rng(seed)
+
+    def resampled_accuracies(a: np.ndarray, b: np.ndarray, paired: bool) -> np.ndarray:
+        """(2, num_resamples) Acc of A and B over resampled images."""
+        idx_a = rng.integers(0, a.size, (num_resamples, a.size))
+        idx_b = idx_a if paired else rng.integers(0, b.size, (num_resamples, b.size))
+        return np.stack([(a[idx_a] < threshold_deg).mean(-1),
+                         (b[idx_b] < threshold_deg).mean(-1)])
 
     def difference(shifted_acc: np.ndarray, base_acc: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = shifted_acc / np.where(base_acc > 0, base_acc, np.nan)
         return ratio[0] - ratio[1]
 
-    rng = np.random.default_rng(seed)
-    s_idx = rng.integers(0, sa.size, (num_resamples, sa.size))
-    b_idx = rng.integers(0, ba.size, (num_resamples, ba.size))
-    draws = difference(shifted_hits[:, s_idx].mean(-1), base_hits[:, b_idx].mean(-1))
+    draws = difference(resampled_accuracies(sa, sb, paired_shifted),
+                       resampled_accuracies(ba, bb, paired_base))
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.nanpercentile(draws, [tail, 100.0 - tail])
-    point = difference(shifted_hits.mean(-1), base_hits.mean(-1))
+    point = difference(np.array([np.mean(sa < threshold_deg), np.mean(sb < threshold_deg)]),
+                       np.array([np.mean(ba < threshold_deg), np.mean(bb < threshold_deg)]))
     return {"difference": float(point), "low": float(low), "high": float(high)}
 
 

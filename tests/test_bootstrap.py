@@ -171,3 +171,29 @@ def test_paired_ratio_difference_covers_the_true_value():
                                     num_resamples=400, seed=trial)
         covered.append(d["low"] <= truth <= d["high"])
     assert 0.88 <= np.mean(covered) <= 0.995
+
+
+def test_independent_difference_and_unpaired_ratio_difference():
+    from mvkp_jax.bootstrap import (independent_difference, paired_difference,
+                                    paired_ratio_difference, ratio_difference)
+
+    a = np.array([5.0, 50.0, 10.0, 60.0, 1.0])   # Acc_pi/6 3/5
+    b = np.array([5.0, 50.0, 70.0])               # 1/3, another (smaller) image set
+    d = independent_difference(a, b, num_resamples=500)["acc_pi_6"]
+    assert d["difference"] == pytest.approx(3 / 5 - 1 / 3)
+    assert d["low"] < d["difference"] < d["high"]
+    # On identical sets the unpaired interval is wide where the paired one is 0.
+    same_unpaired = independent_difference(a, a, num_resamples=500)["acc_pi_6"]
+    assert same_unpaired["difference"] == 0.0 and same_unpaired["low"] < 0 < same_unpaired["high"]
+    assert paired_difference(a, a, num_resamples=200)["acc_pi_6"]["high"] == 0.0
+    shifted = np.array([5.0, 80.0, 90.0, 10.0])   # 2/4, the same images for both models
+    r = ratio_difference(shifted, a, shifted, b, paired_shifted=True, paired_base=False,
+                         num_resamples=500)
+    assert r["difference"] == pytest.approx(0.5 / (3 / 5) - 0.5 / (1 / 3))
+    assert r["low"] < r["difference"] < r["high"]
+    with pytest.raises(ValueError, match="same images"):
+        ratio_difference(shifted, a, shifted, b, paired_shifted=True, paired_base=True)
+    # Both paired: the same draws as paired_ratio_difference.
+    assert (ratio_difference(shifted, a, shifted[::-1], a, paired_shifted=True,
+                             paired_base=True, num_resamples=300)
+            == paired_ratio_difference(shifted, a, shifted[::-1], a, num_resamples=300))

@@ -201,6 +201,7 @@ def test_symmetry_gap_pairs_the_baseline_with_the_method(workdirs, tmp_path):
         acc = [np.mean(load_predictions(w, split)["error_deg"] < 30.0)
                for w in (baseline, method)]
         assert d[split]["acc_pi_6"]["difference"] == pytest.approx(acc[0] - acc[1])
+        assert d[split]["paired"] is True  # one data set: the same images and models
     assert "ratio_symmetry_aware" in d["test_ood"]
     assert f"Minus {method}" in (tmp_path / "gap.md").read_text()
 

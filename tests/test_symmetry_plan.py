@@ -36,11 +36,29 @@ def test_paired_differences_against_hand_derived_values():
     same = paired_differences(reference, reference)
     assert same["test_ood"]["ratio"] == {"difference": 0.0, "low": 0.0, "high": 0.0}
     table = format_paired_table("runs/ref", {"runs/model": d})
-    assert "Minus runs/ref" in table and "| runs/model | test_ood | 4 | +0.000" in table
+    assert "Minus runs/ref" in table and "| runs/model | test_ood | 4 | same | +0.000" in table
 
 
-def test_runs_on_other_images_are_refused():
+def test_runs_on_other_images_are_compared_unpaired():
     model, reference = _runs()
-    other = dict(model, test=_split([5, 50, 50, 20], [5, 50, 50, 20], seed=9))
-    with pytest.raises(ValueError, match="other images"):
-        paired_differences(other, reference)
+    other = dict(model, test=_split([5, 50, 50, 20, 5, 5], [5, 50, 50, 20, 5, 5], seed=9))
+    d = paired_differences(other, reference)
+    assert not d["test"]["paired"] and d["test_ood"]["paired"]
+    assert (d["test"]["n"], d["test"]["n_reference"]) == (6, 4)
+    # In-family 4/6 against 3/4; the held-out split is still paired, its ratios use both.
+    assert d["test"]["acc_pi_6"]["difference"] == pytest.approx(4 / 6 - 0.75)
+    assert d["test"]["acc_pi_6"]["low"] < d["test"]["acc_pi_6"]["difference"]
+    assert d["test_ood"]["ratio"]["difference"] == pytest.approx(0.25 / (4 / 6) - 0.25 / 0.75)
+    table = format_paired_table("runs/ref", {"runs/other": d})
+    assert "| runs/other | test | 6 | other |" in table
+    assert "| runs/other | test_ood | 4 | same |" in table
+
+
+def test_same_angles_on_other_models_are_other_images():
+    """Two generator versions can draw the same cameras for other shapes."""
+    base = _split([5, 50], [5, 50], seed=3)
+    models = np.array(['{"style": "standard"}', '{"style": "bench"}'])
+    a = SplitErrors(base.plain, base.symmetric, base.true, models)
+    b = SplitErrors(base.plain, base.symmetric, base.true, models[::-1].copy())
+    assert a.same_images(a) and a.same_images(base) and not a.same_images(b)
+    assert not paired_differences({"test": a}, {"test": b})["test"]["paired"]
