@@ -2,10 +2,9 @@
 
 - standard: four legs (round/square/tapered, splayed) or a 4-spoke pedestal, solid,
   arched, tapered, upholstered, slatted or railed backs, optional arms, cushion, stretchers;
-  some with a round (bistro) seat, some at counter or bar height;
 - armchair: upholstered seat and back between two upholstered arm blocks on short legs;
 - bentwood: thin round splayed legs with a stretcher frame and a bent (curved) top rail on
-  thin round posts (thin-frame / bent-wood chairs), half of them with a round seat;
+  thin round posts (thin-frame / bent-wood chairs);
 - bench: a long seat on four legs, with or without a back;
 - office (held out): a 5-star swivel base with casters, a gas-lift column, an upholstered
   seat and a separate back on a support bar, optional T-arms;
@@ -36,8 +35,6 @@ from mvkp_jax.shapes.instance import ShapeInstance, finalize
 STYLE = styles.StyleAxis("style", ("standard", "armchair", "bentwood", "bench", "office",
                                    "stool"), (0.44, 0.12, 0.12, 0.08, 0.13, 0.11),
                          ("office", "stool"), default="standard")
-# Version 2: round seats and bar heights among the in-family chairs (_seat_variants).
-GENERATOR_VERSION = 2
 LEG_STYLES = ("round", "square", "tapered_round", "tapered_square", "pedestal")
 BACK_STYLES = ("solid", "arched", "tapered", "upholstered", "slats_vertical",
                "slats_horizontal")
@@ -185,27 +182,8 @@ def _stool(rng: np.random.Generator, p: dict[str, Any]) -> None:
     p["seat_depth"] = p["seat_width"]
 
 
-def _seat_variants(rng: np.random.Generator, p: dict[str, Any], round_seat: float,
-                   bar_height: float) -> None:
-    """Round (bistro) seats with probability ``round_seat`` and counter or bar heights with
-    probability ``bar_height``, as real chairs have them. Drawn after every other parameter,
-    so that a seed's other draws, and every held-out instance, stay as in version 1."""
-    if rng.random() < round_seat:
-        # The arm and cushion boxes fit a square seat only.
-        # The arm and cushion boxes fit a square seat only; bistro legs are thin (a thick
-        # leg under the smaller footprint would hide its foot keypoint inside the leg).
-        p.update({"seat_shape": "round", "seat_depth": p["seat_width"], "arms": False,
-                  "cushion": False, "leg_radius": min(p["leg_radius"], 0.022)})
-    if rng.random() < bar_height:
-        p["seat_height"] = rng.uniform(0.62, 0.78)
-        p["stretchers"] = p["leg_style"] != "pedestal" and rng.random() < 0.8  # foot rest
-        # Long legs tapered as far as short ones end in sub-pixel feet.
-        p["leg_taper"] = max(p["leg_taper"], 0.7)
-
-
 _STYLE_SAMPLERS = {"armchair": _armchair, "bentwood": _bentwood, "bench": _bench,
                    "office": _office, "stool": _stool}
-_SEAT_VARIANTS = {"standard": (0.2, 0.15), "bentwood": (0.5, 0.0)}
 
 
 def sample_params(rng: np.random.Generator, held_out: bool | None = None) -> dict[str, Any]:
@@ -219,8 +197,6 @@ def sample_params(rng: np.random.Generator, held_out: bool | None = None) -> dic
     p = {"style": style, **_standard_params(rng)}
     if style in _STYLE_SAMPLERS:
         _STYLE_SAMPLERS[style](rng, p)
-    if style in _SEAT_VARIANTS:
-        _seat_variants(rng, p, *_SEAT_VARIANTS[style])
     return p
 
 
