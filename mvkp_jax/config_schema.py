@@ -19,7 +19,8 @@ OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
 # config lacks them (``legacy_value``); a resumed run that sets exactly that value changes
 # nothing (``train.config_checks``).
 LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
-                   "pose.finetune_encoder_from": "", "data.hold_out_styles": True}
+                   "pose.finetune_encoder_from": "", "data.hold_out_styles": True,
+                   "data.views_per_instance": 8}
 
 
 def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:

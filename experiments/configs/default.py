@@ -45,6 +45,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # measurement). False: every split draws from every style, as a model meant for real
     # photographs (which show office chairs and stools) should; needs num_test_ood = 0.
     c.data.hold_out_styles = True
+    # Images rendered of each procedural instance (synthetic data). Fewer views per image set
+    # means more distinct shapes for the same number of images (see RESULTS.md, "Shapes
+    # against views", session 16).
+    c.data.views_per_instance = 8
     # Pose-labelled images for stage 2 and the baseline: the first n of a fixed draw of the
     # training images (0: all). Stage 1 still sees every training image's keypoints.
     c.data.num_pose_labels = 0

@@ -167,7 +167,10 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
         counts += extra if extra[1] else extra[:1]
     total = sum(counts)
     fractions = tuple(n / total for n in counts)
-    scene = synthetic.SceneConfig(split_fractions=fractions)
+    views = int(config_schema.legacy_value(config, "data.views_per_instance"))
+    if views < 1:
+        raise ConfigError(f"data.views_per_instance must be >= 1; got {views}")
+    scene = synthetic.SceneConfig(split_fractions=fractions, views_per_instance=views)
     hold_out_styles = bool(config_schema.legacy_value(config, "data.hold_out_styles"))
     if not hold_out_styles and extra[0]:
         raise ConfigError("data.hold_out_styles=False trains on every style, so there is no "

@@ -1,0 +1,105 @@
+"""experiments.rescore: a trained model scored on another synthetic set's test splits, and
+the ``data.views_per_instance`` option that such sets differ by."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import rescore_plan as rescore
+from experiments.configs import smoke
+from mvkp_jax import pipeline
+from mvkp_jax import workdir as wd
+from mvkp_jax.data import sources
+from mvkp_jax.errors import ConfigError
+from mvkp_jax.evaluation import evaluate_workdir, load_predictions
+from mvkp_jax.inference import PoseEstimator
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A trained smoke workdir (seed 0, 8 views per instance) and a seed-1 smoke set with
+    one view per instance: {"trained": workdir, "other": data root}."""
+    trained = tmp_path_factory.mktemp("trained")
+    pipeline.train_and_evaluate(smoke.get_config(), trained)
+    config = smoke.get_config()
+    config.seed, config.data.views_per_instance = 1, 1
+    other = tmp_path_factory.mktemp("other")
+    sources.prepare_data(config, other)
+    return {"trained": trained, "other": sources.synthetic_root(config, other)}
+
+
+def test_views_per_instance_reaches_the_data_set(runs):
+    trained = json.loads((sources.synthetic_root(smoke.get_config(), runs["trained"])
+                          / "meta.json").read_text())
+    other = json.loads((runs["other"] / "meta.json").read_text())
+    assert trained["views_per_instance"] == 8 and other["views_per_instance"] == 1
+    assert other["num_instances"] == other["num_images"]  # one instance per image
+    assert trained["num_instances"] == -(-trained["num_images"] // 8)
+
+
+def test_a_stored_config_without_views_per_instance_reads_8():
+    config = smoke.get_config()
+    del config.data["views_per_instance"]
+    from mvkp_jax.config_schema import legacy_value
+    assert legacy_value(config, "data.views_per_instance") == 8
+
+
+def test_rescore_scores_the_trained_model_on_the_other_sets_images(runs, tmp_path):
+    trained = runs["trained"]
+    before = {p: p.stat().st_mtime_ns for p in trained.rglob("*") if p.is_file()}
+    out = rescore.make_rescore_workdir(trained, runs["other"], tmp_path / "rescored")
+    evaluate_workdir(out)
+    assert {p: p.stat().st_mtime_ns for p in trained.rglob("*") if p.is_file()} == before
+    assert json.loads((out / rescore.PROVENANCE).read_text())["workdir"] == str(
+        trained.resolve())
+    config = wd.load_config(out)
+    other_test = sources.load_split(config, out, "test")
+    saved = load_predictions(out, "test")
+    # The trained workdir's own model, predicting the other set's images by itself.
+    expected = PoseEstimator.from_checkpoint(trained).predict(other_test["image"])
+    pred = np.stack([expected["azimuth"], expected["elevation"], expected["tilt"]], -1)
+    np.testing.assert_allclose(saved["predicted"], pred, atol=1e-3)
+    np.testing.assert_allclose(saved["true"], other_test["angles"], atol=1e-4)
+    own_test = load_predictions(trained, "test")["true"]
+    assert saved["true"].shape != own_test.shape or not np.allclose(saved["true"], own_test)
+    for split in ("test_ood", "test_appearance"):  # every shifted split of the other set
+        assert len(load_predictions(out, split)["error_deg"]) == len(
+            sources.load_split(config, out, split)["angles"])
+
+
+def test_rescore_refuses_what_it_cannot_score_honestly(runs, tmp_path):
+    trained = runs["trained"]
+    own = sources.synthetic_root(smoke.get_config(), trained)
+    with pytest.raises(FileExistsError, match="exists"):
+        rescore.make_rescore_workdir(trained, runs["other"], tmp_path)
+    with pytest.raises(ConfigError, match="not a complete synthetic set"):
+        rescore.make_rescore_workdir(trained, tmp_path, tmp_path / "a")
+    same_seed = tmp_path / "same_seed"  # the training set's seed: instances may be shared
+    same_seed.mkdir()
+    meta = json.loads((own / "meta.json").read_text())
+    (same_seed / "meta.json").write_text(json.dumps(meta))
+    (same_seed / "annotations.npz").write_bytes(b"")
+    with pytest.raises(ConfigError, match="training set's seed"):
+        rescore.make_rescore_workdir(trained, same_seed, tmp_path / "b")
+    (same_seed / "meta.json").write_text(json.dumps({**meta, "seed": 3, "image_size": 64}))
+    with pytest.raises(ConfigError, match="64px"):
+        rescore.make_rescore_workdir(trained, same_seed, tmp_path / "c")
+    assert not any(p.name.startswith((".a", ".b", ".c")) for p in tmp_path.iterdir())
+
+
+def test_the_cli_refuses_an_existing_out_in_one_line(runs, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments.rescore", f"--workdir={runs['trained']}",
+         f"--data_root={runs['other']}", f"--out={tmp_path}"],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
+        text=True, timeout=300, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().endswith("rescore writes a new workdir")
+    assert len(proc.stderr.strip().splitlines()) == 1
