@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mvkp_jax import workdir as wd
+from mvkp_jax.train import plateau
 from mvkp_jax.train.writer import read_metrics
 
 REPORT_DIRS = (wd.REPORT_DIR, wd.DESCRIPTOR_REPORT_DIR)
@@ -194,6 +195,24 @@ def results_section(runs: Sequence[Run]) -> str:
     return "".join(parts) or "<p>No report.json in any workdir.</p>"
 
 
+def plateau_section(runs: Sequence[Run]) -> str:
+    """When each run's stage-2 (or baseline) loss left its initial plateau
+    (``train.plateau``): a random delay that shifts every later score of the run."""
+    rows = []
+    for run in runs:
+        for stage, e in plateau.run_escapes(run.metrics).items():
+            escape = "not yet" if e["escape_step"] is None else e["escape_step"]
+            rows.append(([html.escape(run.name), html.escape(stage), _cell(e["plateau_loss"]),
+                          _cell(escape), _cell(e["last_step"])], ""))
+    if not rows:
+        return ""
+    return ("<h3>Loss plateau</h3><p>The step at which the training loss first fell 3% below "
+            f"its level at steps {plateau.PLATEAU_STEPS[0]}-{plateau.PLATEAU_STEPS[1]}; runs "
+            "that escape later train fewer useful steps.</p>"
+            + _table(["run", "stage", "plateau loss", "escape step", "last step"], rows,
+                     "results"))
+
+
 # ----------------------------------------------------------------------------- plots
 
 
@@ -336,7 +355,7 @@ def build_page(runs: Sequence[Run]) -> str:
 <style>{_CSS}</style></head><body>
 <h1>{html.escape(title)}</h1>
 <p>Generated {now} by <code>python -m experiments.report</code>.</p><ul>{listing}</ul>
-<h2 id="results">Final results</h2>{results_section(runs)}{acc_html}
+<h2 id="results">Final results</h2>{results_section(runs)}{acc_html}{plateau_section(runs)}
 <h2 id="config">Configs</h2>{config_section(runs)}
 <h2 id="curves">Metric curves</h2>{curves_html}
 <h2 id="pictures">Pictures</h2>{pictures_section(runs)}
