@@ -3,28 +3,25 @@ templates and config, with ``data.root`` set to another synthetic set."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 from pathlib import Path
 
 from mvkp_jax import atomic
 from mvkp_jax import workdir as wd
-from mvkp_jax.data import sources
+from mvkp_jax.data import sources, synthetic_format
 from mvkp_jax.errors import ConfigError
 
 PROVENANCE = "rescored_from.json"
 
 
-def _data_meta(root: Path) -> dict:
-    meta_path = root / "meta.json"
-    if not (root / "annotations.npz").exists() or not meta_path.exists():
-        raise ConfigError(f"--data_root={root} is not a complete synthetic set (needs "
-                          "meta.json and annotations.npz)")
-    meta = json.loads(meta_path.read_text())
-    if not meta.get("complete", True):
-        raise ConfigError(f"--data_root={root} is an unfinished synthetic set")
-    return meta
+def _data_meta(root: Path, what: str) -> dict:
+    """``root``'s meta.json, read by ``synthetic_format.load_synthetic`` (which checks the
+    set is complete, uncorrupted and of this format); ``what`` names it in the error."""
+    try:
+        return synthetic_format.load_synthetic(root, "test").meta
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{what} {root} is not a complete synthetic set: {err}") from err
 
 
 def make_rescore_workdir(workdir: str | Path, data_root: str | Path, out: str | Path) -> Path:
@@ -42,15 +39,15 @@ def make_rescore_workdir(workdir: str | Path, data_root: str | Path, out: str | 
     if config.data.source != "synthetic":
         raise ConfigError(f"{workdir} was trained on {config.data.source} data: rescore "
                           "scores synthetic-set models only")
-    meta = _data_meta(data_root)
-    trained = _data_meta(sources.synthetic_root(config, workdir))
+    trained_root = sources.synthetic_root(config, workdir).resolve()
+    meta = _data_meta(data_root, "--data_root")
+    trained = _data_meta(trained_root, f"the training set of {workdir},")
     if (meta["category"], int(meta["image_size"])) != (config.category,
                                                        int(config.data.image_size)):
         raise ConfigError(f"{data_root} holds {meta['image_size']}px {meta['category']} "
                           f"images; {workdir} was trained on {config.data.image_size}px "
                           f"{config.category}")
-    if int(meta["seed"]) == int(trained["seed"]) and data_root != sources.synthetic_root(
-            config, workdir).resolve():
+    if int(meta["seed"]) == int(trained["seed"]) and data_root != trained_root:
         raise ConfigError(f"{data_root} was generated with the training set's seed "
                           f"({meta['seed']}): its test instances may be training instances "
                           "of the model (instance parameters come from (seed, index))")

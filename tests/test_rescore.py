@@ -3,6 +3,7 @@ the ``data.views_per_instance`` option that such sets differ by."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -82,10 +83,8 @@ def test_rescore_refuses_what_it_cannot_score_honestly(runs, tmp_path):
     with pytest.raises(ConfigError, match="not a complete synthetic set"):
         rescore.make_rescore_workdir(trained, tmp_path, tmp_path / "a")
     same_seed = tmp_path / "same_seed"  # the training set's seed: instances may be shared
-    same_seed.mkdir()
+    shutil.copytree(own, same_seed)
     meta = json.loads((own / "meta.json").read_text())
-    (same_seed / "meta.json").write_text(json.dumps(meta))
-    (same_seed / "annotations.npz").write_bytes(b"")
     with pytest.raises(ConfigError, match="training set's seed"):
         rescore.make_rescore_workdir(trained, same_seed, tmp_path / "b")
     (same_seed / "meta.json").write_text(json.dumps({**meta, "seed": 3, "image_size": 64}))

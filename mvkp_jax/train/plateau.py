@@ -2,7 +2,7 @@
 
 Stage 2 (and the direct baseline) first fits the label prior within a few hundred steps and
 then sits at that loss until the network starts to use its input; on the `cpu_full` budget
-that escape came anywhere from step 475 to step 3,000 (RESULTS.md, "The stage-2 loss
+that escape came anywhere from step 525 to step 3,050 (RESULTS.md, "The stage-2 loss
 plateau"). Two runs that differ by a data or model change also differ by this random
 delay, which can be most of their score difference, so comparisons should report it.
 """
@@ -15,6 +15,13 @@ import numpy as np
 
 LOSS_STAGES = ("pose", "baseline")  # the stages whose loss has this plateau
 PLATEAU_STEPS = (200, 500)  # after the prior is fitted, before any run here escaped
+
+
+def _plateau_level(steps: np.ndarray, losses: np.ndarray, plateau: tuple[int, int]
+                   ) -> float | None:
+    """The mean loss logged at steps in ``plateau`` (None: nothing logged there)."""
+    inside = (steps >= plateau[0]) & (steps <= plateau[1])
+    return float(losses[inside].mean()) if inside.any() else None
 
 
 def escape_step(steps: Iterable[int], losses: Iterable[float], *,
@@ -34,10 +41,9 @@ def escape_step(steps: Iterable[int], losses: Iterable[float], *,
                          f"{losses.shape}")
     if window < 1 or not 0.0 < drop < 1.0:
         raise ValueError(f"need window >= 1 and 0 < drop < 1; got {window}, {drop}")
-    in_plateau = (steps >= plateau[0]) & (steps <= plateau[1])
-    if not in_plateau.any() or len(losses) < window:
+    level = _plateau_level(steps, losses, plateau)
+    if level is None or len(losses) < window:
         return None
-    level = losses[in_plateau].mean()
     means = np.convolve(losses, np.ones(window) / window, mode="valid")  # (n - window + 1,)
     after = steps[: len(means)] > plateau[1]
     below = np.flatnonzero(after & (means < level * (1.0 - drop)))
@@ -53,12 +59,11 @@ def run_escapes(records: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, Any
         rows = [r for r in records if r.get("stage") == stage and "loss" in r]
         if not rows:
             continue
-        steps = [int(r["step"]) for r in rows]
-        losses = [float(r["loss"]) for r in rows]
-        lo, hi = PLATEAU_STEPS
-        level = [v for s, v in zip(steps, losses) if lo <= s <= hi]
-        if not level:
+        steps = np.array([int(r["step"]) for r in rows])
+        losses = np.array([float(r["loss"]) for r in rows])
+        level = _plateau_level(steps, losses, PLATEAU_STEPS)
+        if level is None:
             continue
-        out[stage] = {"plateau_loss": float(np.mean(level)),
-                      "escape_step": escape_step(steps, losses), "last_step": max(steps)}
+        out[stage] = {"plateau_loss": level, "escape_step": escape_step(steps, losses),
+                      "last_step": int(steps.max())}
     return out
