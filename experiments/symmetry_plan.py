@@ -37,12 +37,14 @@ def _split(root: str, split: str) -> tuple[synthetic_format.SyntheticDataset, np
 class SplitErrors:
     """One split's per-image errors (B,) in degrees, plain and up to symmetry, and what pairs
     them with another run's: the true angles (B, 3) and each image's model (B,) as its
-    parameters' JSON (None: not known)."""
+    parameters' JSON (None: not known); ``instances`` (B,), the bootstrap's groups (None:
+    resample images)."""
 
     plain: np.ndarray
     symmetric: np.ndarray
     true: np.ndarray
     models: np.ndarray | None = None
+    instances: np.ndarray | None = None
 
     def same_images(self, other: "SplitErrors") -> bool:
         """Whether ``other`` scored the same images in the same order (same angles, and the
@@ -99,11 +101,11 @@ def rescore_with_errors(workdir: str
             raise ValueError(f"{predictions_path(workdir, split)} does not match the images of "
                              f"split {split!r} in {root}: score the workdir again")
         instances = ann["instance"]
-        sym_errors, sym = scoring.symmetry_aware_scores(pred, orders)
+        sym_errors, sym = scoring.symmetry_aware_scores({**pred, "instance": instances}, orders)
         styles = np.array([family.style_of(params[i]) for i in instances])
         errors = pred["error_deg"]
         models = np.array([json.dumps(params[i], sort_keys=True) for i in instances])
-        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models)
+        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models, instances)
         out[split] = {
             "n": int(errors.size),
             "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},
@@ -121,9 +123,10 @@ def rescore_with_errors(workdir: str
         base = errors_of["test"]
         for split, e in errors_of.items():
             if split != "test" and e.plain.size > 1 and base.plain.size > 1:
-                out[split]["ratio"] = bootstrap.accuracy_ratio(e.plain, base.plain)
+                groups = {"groups_a": e.instances, "groups_b": base.instances}
+                out[split]["ratio"] = bootstrap.accuracy_ratio(e.plain, base.plain, **groups)
                 out[split]["ratio_symmetry_aware"] = bootstrap.accuracy_ratio(
-                    e.symmetric, base.symmetric)
+                    e.symmetric, base.symmetric, **groups)
     return out, errors_of
 
 
@@ -142,14 +145,24 @@ def paired_differences(errors: dict[str, SplitErrors], reference: dict[str, Spli
     out = {}
     for split, same in paired.items():
         e, r = errors[split], reference[split]
-        difference = bootstrap.paired_difference if same else bootstrap.independent_difference
+        grouped = e.instances is not None and r.instances is not None
+        if same:
+            difference = functools.partial(bootstrap.paired_difference,
+                                           groups=e.instances if grouped else None)
+        else:
+            difference = functools.partial(bootstrap.independent_difference,
+                                           groups_a=e.instances if grouped else None,
+                                           groups_b=r.instances if grouped else None)
         out[split] = {
             "n": int(e.plain.size), "n_reference": int(r.plain.size), "paired": same,
             "acc_pi_6": difference(e.plain, r.plain)["acc_pi_6"],
             "acc_pi_6_symmetry_aware": difference(e.symmetric, r.symmetric)["acc_pi_6"]}
         if split != "test" and "test" in paired:
             base_e, base_r = errors["test"], reference["test"]
-            pairing = {"paired_shifted": same, "paired_base": paired["test"]}
+            sets = (e, base_e, r, base_r)
+            pairing = {"paired_shifted": same, "paired_base": paired["test"],
+                       "groups": (tuple(x.instances for x in sets)
+                                  if all(x.instances is not None for x in sets) else None)}
             out[split]["ratio"] = bootstrap.ratio_difference(
                 e.plain, base_e.plain, r.plain, base_r.plain, **pairing)
             out[split]["ratio_symmetry_aware"] = bootstrap.ratio_difference(
@@ -166,8 +179,9 @@ def _difference_cell(d: dict[str, Any] | None) -> str:
 def format_paired_table(reference: str, differences: dict[str, dict[str, dict[str, Any]]]
                         ) -> str:
     """Markdown: each workdir minus ``reference`` (``paired_differences``), per split."""
-    lines = [f"Minus {reference} (95% bootstrap; images 'same': paired on them, 'other': each "
-             "run's images resampled on their own):", "",
+    lines = [f"Minus {reference} (95% bootstrap over the objects shown, so that an object's "
+             "views are drawn together; images 'same': paired on them, 'other': each run's "
+             "objects resampled on their own):", "",
              "| workdir | split | n | images | Acc_pi/6 | up to symmetry | ratio to test | "
              "up to symmetry: ratio |", "|---|---|---:|---|---|---|---|---|"]
     for workdir, splits in differences.items():

@@ -6,6 +6,11 @@ pi/8 and pi/12 on one test set. ``paired_difference(errors_a, errors_b)`` gives 
 models scored on the SAME images, resampling images jointly (paired): far tighter than
 comparing two separate intervals, and what an ablation table should show.
 
+Where several images show one object (a synthetic set renders 8 views of each model), the
+images are not independent draws: pass ``groups`` (an id per image, e.g. the instance id) and
+whole groups are resampled instead (a cluster bootstrap), which widens the interval to what
+another draw of objects would give.
+
 Example:
   >>> d = paired_difference(errors_m3, errors_m1)["med_err"]  # m=3 minus m=1, degrees
   >>> d["difference"], d["low"], d["high"]
@@ -55,23 +60,79 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic, *, paired: bool, level: 
     return float(interval.low), float(interval.high)
 
 
-def metric_intervals(errors_deg: ArrayLike, *, level: float = 0.95, num_resamples: int = 2000,
-                     seed: int = 0) -> dict[str, tuple[float, float]]:
+def _group_ids(name: str, groups: ArrayLike | None, size: int) -> np.ndarray | None:
+    """(B,) ids 0..G-1 of each image's group, or None (every image its own group)."""
+    if groups is None:
+        return None
+    g = np.asarray(groups)
+    if g.shape != (size,):
+        raise ValueError(f"{name} must give one group id per image: shape ({size},); got "
+                         f"{g.shape}")
+    return np.unique(g, return_inverse=True)[1].ravel()
+
+
+def _resample_weights(ids: np.ndarray, num_resamples: int, rng: np.random.Generator
+                      ) -> np.ndarray:
+    """(R, B) how often each image is drawn when its groups are resampled with replacement."""
+    count = int(ids.max()) + 1
+    return rng.multinomial(count, np.full(count, 1.0 / count), size=num_resamples)[:, ids]
+
+
+def _weighted_median(errors: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(R,) ``np.median`` of each resample, given as (R, B) draw counts of the (B,) errors."""
+    order = np.argsort(errors)
+    sorted_errors, cumulative = errors[order], np.cumsum(weights[:, order], axis=1)
+    total = cumulative[:, -1:]
+    low = np.argmax(cumulative > (total - 1) // 2, axis=1)  # the middle one or two draws
+    high = np.argmax(cumulative > total // 2, axis=1)
+    return 0.5 * (sorted_errors[low] + sorted_errors[high])
+
+
+def _weighted_accuracy(errors: np.ndarray, weights: np.ndarray, threshold_deg: float
+                       ) -> np.ndarray:
+    """(R,) fraction of each resample's (R, B) draws with an error below ``threshold_deg``."""
+    return (weights * (errors < threshold_deg)).sum(axis=1) / weights.sum(axis=1)
+
+
+def _weighted_statistics(errors: np.ndarray, weights: np.ndarray) -> dict[str, np.ndarray]:
+    """Each of ``STATISTICS`` over every resample: key -> (R,)."""
+    out = {"med_err": _weighted_median(errors, weights)}
+    for key, threshold in ACC_THRESHOLDS_DEG.items():
+        out[key] = _weighted_accuracy(errors, weights, threshold)
+    return out
+
+
+def _percentile_interval(draws: np.ndarray, level: float) -> tuple[float, float]:
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.nanpercentile(draws, [tail, 100.0 - tail])
+    return float(low), float(high)
+
+
+def metric_intervals(errors_deg: ArrayLike, *, groups: ArrayLike | None = None,
+                     level: float = 0.95, num_resamples: int = 2000, seed: int = 0
+                     ) -> dict[str, tuple[float, float]]:
     """``{"med_err": (low, high), "acc_pi_6": (low, high), "acc_pi_8": ..., "acc_pi_12": ...}``
-    for (B,) errors in degrees."""
+    for (B,) errors in degrees; ``groups`` (B,): resample these (e.g. instances), not images."""
     err = _errors("errors_deg", errors_deg)
+    ids = _group_ids("groups", groups, err.size)
+    if ids is not None:
+        weights = _resample_weights(ids, num_resamples, np.random.default_rng(seed))
+        return {key: _percentile_interval(draws, level)
+                for key, draws in _weighted_statistics(err, weights).items()}
     return {key: _bootstrap((err,), statistic, paired=False, level=level,
                             num_resamples=num_resamples, seed=seed)
             for key, statistic in STATISTICS.items()}
 
 
-def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float = 0.95,
+def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *,
+                      groups: ArrayLike | None = None, level: float = 0.95,
                       num_resamples: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
     """Metric of A minus metric of B, with its paired-bootstrap interval.
 
     Args:
       errors_a, errors_b: (B,) errors in degrees of two models on the same B images, in the
         same order.
+      groups: (B,) each image's group (e.g. instance id): resample groups, not images.
     Returns:
       ``{"med_err": {"difference", "low", "high"}, "acc_pi_6": {...}, "acc_pi_8": ...,
       "acc_pi_12": ...}``; an interval that excludes 0 means the difference is unlikely to be
@@ -80,12 +141,17 @@ def paired_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
     if a.shape != b.shape:
         raise ValueError(f"paired errors need the same images: shapes {a.shape} and {b.shape}")
+    ids = _group_ids("groups", groups, a.size)
+    if ids is not None:
+        return _grouped_differences(a, b, ids, ids, level=level, num_resamples=num_resamples,
+                                    seed=seed)
     return _differences(a, b, paired=True, level=level, num_resamples=num_resamples,
                         seed=seed)
 
 
-def independent_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float = 0.95,
-                           num_resamples: int = 2000, seed: int = 0
+def independent_difference(errors_a: ArrayLike, errors_b: ArrayLike, *,
+                           groups_a: ArrayLike | None = None, groups_b: ArrayLike | None = None,
+                           level: float = 0.95, num_resamples: int = 2000, seed: int = 0
                            ) -> dict[str, dict[str, float]]:
     """Metric of A minus metric of B on two DIFFERENT image sets, each resampled on its own
     (e.g. models trained and tested on two versions of a generator): ``paired_difference``'s
@@ -93,10 +159,33 @@ def independent_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: f
 
     Args:
       errors_a, errors_b: (A,) and (B,) errors in degrees.
+      groups_a, groups_b: each image's group (both or neither): resample groups, not images.
     """
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
+    ids_a, ids_b = _group_ids("groups_a", groups_a, a.size), _group_ids("groups_b", groups_b,
+                                                                        b.size)
+    if (ids_a is None) != (ids_b is None):
+        raise ValueError("give groups_a and groups_b together, or neither")
+    if ids_a is not None:
+        return _grouped_differences(a, b, ids_a, ids_b, level=level,
+                                    num_resamples=num_resamples, seed=seed)
     return _differences(a, b, paired=False, level=level, num_resamples=num_resamples,
                         seed=seed)
+
+
+def _grouped_differences(a: np.ndarray, b: np.ndarray, ids_a: np.ndarray, ids_b: np.ndarray,
+                         *, level: float, num_resamples: int, seed: int
+                         ) -> dict[str, dict[str, float]]:
+    """``_differences`` resampling groups; ``ids_a is ids_b``: paired (one draw for both)."""
+    rng = np.random.default_rng(seed)
+    weights_a = _resample_weights(ids_a, num_resamples, rng)
+    weights_b = weights_a if ids_b is ids_a else _resample_weights(ids_b, num_resamples, rng)
+    draws_a, draws_b = _weighted_statistics(a, weights_a), _weighted_statistics(b, weights_b)
+    out = {}
+    for key, statistic in STATISTICS.items():
+        low, high = _percentile_interval(draws_a[key] - draws_b[key], level)
+        out[key] = {"difference": float(statistic(a) - statistic(b)), "low": low, "high": high}
+    return out
 
 
 def _differences(a: np.ndarray, b: np.ndarray, *, paired: bool, level: float,
@@ -113,6 +202,7 @@ def _differences(a: np.ndarray, b: np.ndarray, *, paired: bool, level: float,
 
 
 def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
+                   groups_a: ArrayLike | None = None, groups_b: ArrayLike | None = None,
                    threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"], level: float = 0.95,
                    num_resamples: int = 2000, seed: int = 0) -> dict[str, float | None]:
     """Acc at ``threshold_deg`` of A over that of B, two DIFFERENT image sets (e.g. a shifted
@@ -120,14 +210,28 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
 
     Args:
       errors_a, errors_b: (A,) and (B,) errors in degrees.
+      groups_a, groups_b: each image's group (both or neither, e.g. instance ids): resample
+        groups, not images. Without them, images of one model seen from several views are
+        resampled as independent, and the interval is too narrow.
     Returns:
-      ``{"ratio", "low", "high"}``; all None when B has no error below the threshold. Images of
-      one model seen from several views are resampled as independent, so the interval is
-      somewhat too narrow.
+      ``{"ratio", "low", "high"}``; all None when B has no error below the threshold.
     """
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
     if not np.any(b < threshold_deg):
         return {"ratio": None, "low": None, "high": None}
+    ids_a, ids_b = _group_ids("groups_a", groups_a, a.size), _group_ids("groups_b", groups_b,
+                                                                        b.size)
+    if (ids_a is None) != (ids_b is None):
+        raise ValueError("give groups_a and groups_b together, or neither")
+    if ids_a is not None:
+        rng = np.random.default_rng(seed)
+        acc_a, acc_b = (_weighted_accuracy(x, _resample_weights(ids, num_resamples, rng),
+                                           threshold_deg)
+                        for x, ids in ((a, ids_a), (b, ids_b)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            low, high = _percentile_interval(acc_a / np.where(acc_b > 0, acc_b, np.nan), level)
+        return {"ratio": float(np.mean(a < threshold_deg) / np.mean(b < threshold_deg)),
+                "low": low, "high": high}
 
     def ratio(x, y, axis=-1):
         below = np.mean(y < threshold_deg, axis=axis)
@@ -148,6 +252,7 @@ def paired_ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: 
 
 def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLike,
                      base_b: ArrayLike, *, paired_shifted: bool, paired_base: bool,
+                     groups: tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike] | None = None,
                      threshold_deg: float = ACC_THRESHOLDS_DEG["acc_pi_6"],
                      level: float = 0.95, num_resamples: int = 2000, seed: int = 0
                      ) -> dict[str, float | None]:
@@ -160,6 +265,8 @@ def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLi
       paired_shifted, paired_base: whether A and B scored the same images (in the same order)
         on that split; then both models' errors on an image are resampled together, else
         each model's images on their own.
+      groups: each image's group for (shifted_a, base_a, shifted_b, base_b), e.g. instance
+        ids: resample groups, not images (a paired split uses A's).
     Returns:
       ``{"difference", "low", "high"}``, the percentile-bootstrap interval from resampling
       each image set on its own; all None when a model has no error below the threshold
@@ -173,9 +280,20 @@ def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLi
     if not (np.any(ba < threshold_deg) and np.any(bb < threshold_deg)):
         return {"difference": None, "low": None, "high": None}
     rng = np.random.default_rng(seed)
+    if groups is not None and (len(groups) != 4 or any(g is None for g in groups)):
+        raise ValueError("groups must give all four image sets' group ids, or be None")
+    ids = (None,) * 4 if groups is None else tuple(
+        _group_ids(f"groups[{i}]", g, x.size) for i, (g, x) in enumerate(zip(groups,
+                                                                             (sa, ba, sb, bb))))
 
-    def resampled_accuracies(a: np.ndarray, b: np.ndarray, paired: bool) -> np.ndarray:
-        """(2, num_resamples) Acc of A and B over resampled images."""
+    def resampled_accuracies(a: np.ndarray, b: np.ndarray, paired: bool, ids_a, ids_b
+                             ) -> np.ndarray:
+        """(2, num_resamples) Acc of A and B over resampled images (or groups)."""
+        if ids_a is not None:
+            weights_a = _resample_weights(ids_a, num_resamples, rng)
+            weights_b = weights_a if paired else _resample_weights(ids_b, num_resamples, rng)
+            return np.stack([_weighted_accuracy(a, weights_a, threshold_deg),
+                             _weighted_accuracy(b, weights_b, threshold_deg)])
         idx_a = rng.integers(0, a.size, (num_resamples, a.size))
         idx_b = idx_a if paired else rng.integers(0, b.size, (num_resamples, b.size))
         return np.stack([(a[idx_a] < threshold_deg).mean(-1),
@@ -186,13 +304,12 @@ def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLi
             ratio = shifted_acc / np.where(base_acc > 0, base_acc, np.nan)
         return ratio[0] - ratio[1]
 
-    draws = difference(resampled_accuracies(sa, sb, paired_shifted),
-                       resampled_accuracies(ba, bb, paired_base))
-    tail = 100.0 * (1.0 - level) / 2.0
-    low, high = np.nanpercentile(draws, [tail, 100.0 - tail])
+    draws = difference(resampled_accuracies(sa, sb, paired_shifted, ids[0], ids[2]),
+                       resampled_accuracies(ba, bb, paired_base, ids[1], ids[3]))
+    low, high = _percentile_interval(draws, level)
     point = difference(np.array([np.mean(sa < threshold_deg), np.mean(sb < threshold_deg)]),
                        np.array([np.mean(ba < threshold_deg), np.mean(bb < threshold_deg)]))
-    return {"difference": float(point), "low": float(low), "high": float(high)}
+    return {"difference": float(point), "low": low, "high": high}
 
 
 def _seeded_arrays(*arrays: ArrayLike) -> list[np.ndarray]:

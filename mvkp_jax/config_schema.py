@@ -9,6 +9,7 @@ from typing import Any, Mapping
 import ml_collections
 
 from mvkp_jax.errors import ConfigError
+from mvkp_jax.train.optim import SCHEDULE_KWARGS
 
 # Sub-dicts whose keys are free-form keyword arguments (of a loss or schedule).
 OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
@@ -20,7 +21,10 @@ OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
 # nothing (``train.config_checks``).
 LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
                    "pose.finetune_encoder_from": "", "data.hold_out_styles": True,
-                   "data.views_per_instance": 8}
+                   "data.views_per_instance": 8,
+                   **{f"{stage}.schedule_kwargs.{key}": value
+                      for stage in ("descriptor", "pose")
+                      for key, value in SCHEDULE_KWARGS.items()}}
 
 
 def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:
@@ -33,13 +37,15 @@ def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:
     return node.get(leaf, LEGACY_DEFAULTS[path])
 
 
-def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (open sections stay whole, as one value)."""
+def flatten(tree: Mapping[str, Any], prefix: str = "", *,
+            whole: tuple[str, ...] = OPEN_SECTIONS) -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``; the sections in ``whole`` (by default the open
+    ones, whose keys are free-form) stay one value."""
     out = {}
     for key, value in tree.items():
         path = f"{prefix}{key}"
-        if isinstance(value, Mapping) and path not in OPEN_SECTIONS:
-            out.update(flatten(value, path + "."))
+        if isinstance(value, Mapping) and path not in whole:
+            out.update(flatten(value, path + ".", whole=whole))
         else:
             out[path] = value
     return out

@@ -25,7 +25,9 @@ def interval_line(metrics: Mapping[str, Any]) -> str:
     if "ci95" not in metrics:
         return ""
     (m_lo, m_hi), (a_lo, a_hi) = metrics["ci95"]["med_err"], metrics["ci95"]["acc_pi_6"]
-    return (f"\n\n95% bootstrap intervals over the {metrics['n']} images: MedErr "
+    over = (f"the {metrics['n_instances']} objects of the {metrics['n']} images"
+            if metrics.get("ci95_resampled") == "instances" else f"the {metrics['n']} images")
+    return (f"\n\n95% bootstrap intervals over {over}: MedErr "
             f"[{m_lo:.2f}, {m_hi:.2f}], Acc_pi/6 [{a_lo:.3f}, {a_hi:.3f}].")
 
 

@@ -77,20 +77,33 @@ def evaluate(predict_fn: PredictFn, arrays: Mapping[str, np.ndarray], *,
     Args:
       predict_fn: images (B, H, W, 3) -> {"angles": (B, 3) degrees, and any per-image
         extras, e.g. "confidence" (B,)}.
-      arrays: the split as one batch: "image" (B, H, W, 3) and true "angles" (B, 3).
+      arrays: the split as one batch: "image" (B, H, W, 3) and true "angles" (B, 3); where
+        it has "instance" (B,), the object each image shows.
       intervals: add ``metrics["ci95"]``, 95% bootstrap intervals of MedErr and Acc_pi/6, pi/8
-        and pi/12.
+        and pi/12, resampling instances where known (``bootstrap``: views of one object are
+        not independent draws), else images; ``metrics["ci95_resampled"]`` says which.
     Returns:
       (predictions, metrics): predictions {"predicted", "true" (B, 3), "error_deg" (B,),
-      and the extras}; metrics ``viewpoint_metrics`` of the geodesic errors.
+      "instance" (B,) where known, and the extras}; metrics ``viewpoint_metrics`` of the
+      geodesic errors, with ``n_instances`` where known.
     """
     out = dict(predict_fn(arrays["image"]))
     pred = np.asarray(out.pop("angles"))
     errors, metrics = score_predictions(pred, arrays["angles"])
+    predictions = {"predicted": pred, "true": np.asarray(arrays["angles"]), "error_deg": errors}
+    if "instance" in arrays:
+        predictions["instance"] = np.asarray(arrays["instance"])
+        metrics["n_instances"] = int(np.unique(predictions["instance"]).size)
     if intervals and errors.size > 1:
-        metrics["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
-    return {"predicted": pred, "true": np.asarray(arrays["angles"]), "error_deg": errors,
-            **out}, metrics
+        metrics.update(_intervals(errors, predictions.get("instance")))
+    return {**predictions, **out}, metrics
+
+
+def _intervals(errors: np.ndarray, instances: np.ndarray | None) -> dict:
+    """``ci95`` (the metric_intervals) and ``ci95_resampled`` ("instances" or "images")."""
+    ci = metric_intervals(errors, groups=instances)
+    return {"ci95": {key: list(v) for key, v in ci.items()},
+            "ci95_resampled": "images" if instances is None else "instances"}
 
 
 def symmetry_aware_scores(predictions: Mapping[str, np.ndarray], orders: np.ndarray
@@ -98,19 +111,20 @@ def symmetry_aware_scores(predictions: Mapping[str, np.ndarray], orders: np.ndar
     """Score ``evaluate``'s predictions up to each model's symmetry about its up axis.
 
     Args:
-      predictions: with "predicted" and "true" (B, 3) degrees.
+      predictions: with "predicted" and "true" (B, 3) degrees, and "instance" (B,) where known.
       orders: (B,) each image's model's symmetry order (``shapes.symmetry``; 1: none).
     Returns:
       the errors (B,) (``metrics.symmetric_pose_errors_deg``) and their MedErr, Acc at pi/6,
-      pi/8, pi/12 with 95% bootstrap intervals, plus ``symmetric_fraction`` (the images whose
-      model has a symmetry) and ``by_order`` (image counts).
+      pi/8, pi/12 with 95% bootstrap intervals (as ``evaluate``'s), plus
+      ``symmetric_fraction`` (the images whose model has a symmetry) and ``by_order`` (image
+      counts).
     """
     orders = np.asarray(orders, np.int64)
     errors = symmetric_pose_errors_deg(predictions["predicted"], predictions["true"], orders)
     full = viewpoint_metrics(errors)
     m = {k: full[k] for k in ("med_err", "acc_pi_6", "acc_pi_8", "acc_pi_12", "n")}
     if errors.size > 1:
-        m["ci95"] = {key: list(v) for key, v in metric_intervals(errors).items()}
+        m.update(_intervals(errors, predictions.get("instance")))
     m["symmetric_fraction"] = float(np.mean(orders != 1))
     m["by_order"] = {str(int(o)): int(np.sum(orders == o)) for o in np.unique(orders)}
     return errors, m

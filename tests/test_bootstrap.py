@@ -197,3 +197,89 @@ def test_independent_difference_and_unpaired_ratio_difference():
     assert (ratio_difference(shifted, a, shifted[::-1], a, paired_shifted=True,
                              paired_base=True, num_resamples=300)
             == paired_ratio_difference(shifted, a, shifted[::-1], a, num_resamples=300))
+
+
+# ------------------------------------------------------------------ groups (cluster bootstrap)
+
+def _eight_views_of_each(n_objects: int, seed: int = 0):
+    """Errors where each object's 8 images score alike: (unique (n,), all (8n,), groups (8n,))."""
+    unique = np.random.default_rng(seed).exponential(30.0, n_objects)
+    return unique, np.repeat(unique, 8), np.repeat(np.arange(n_objects), 8)
+
+
+def test_weighted_median_is_numpys_median_of_the_drawn_images():
+    rng = np.random.default_rng(3)
+    errors = rng.exponential(20.0, 9)
+    weights = rng.integers(0, 4, (50, 9))
+    weights[:, 0] += 1  # every resample draws something
+    from mvkp_jax.bootstrap import _weighted_median
+    expected = [np.median(np.repeat(errors, w)) for w in weights]
+    np.testing.assert_allclose(_weighted_median(errors, weights), expected)
+
+
+def test_groups_of_identical_copies_give_the_interval_of_one_copy_each():
+    # Eight identical views of an object carry the information of one: resampling objects
+    # gives the same interval as the 75 objects alone; resampling images is about sqrt(8)
+    # times too narrow.
+    unique, errors, groups = _eight_views_of_each(75)
+    one_each = metric_intervals(unique, num_resamples=4000)
+    by_object = metric_intervals(errors, groups=groups, num_resamples=4000)
+    by_image = metric_intervals(errors, num_resamples=4000)
+    for key in ("acc_pi_6", "med_err"):
+        width_unique = one_each[key][1] - one_each[key][0]
+        width_groups = by_object[key][1] - by_object[key][0]
+        width_images = by_image[key][1] - by_image[key][0]
+        assert width_groups == pytest.approx(width_unique, rel=0.2)
+        assert width_images < 0.55 * width_groups  # 1 / sqrt(8) = 0.35, plus noise
+
+
+def test_singleton_groups_agree_with_resampling_images():
+    rng = np.random.default_rng(1)
+    a = rng.exponential(30.0, 600)
+    b = a + rng.normal(0.0, 8.0, 600)
+    ids = np.arange(600)[::-1]  # any labels
+    for key in ("acc_pi_6", "med_err"):
+        lo, hi = metric_intervals(a)[key]
+        glo, ghi = metric_intervals(a, groups=ids)[key]
+        assert glo == pytest.approx(lo, abs=0.15 * (hi - lo))
+        assert ghi == pytest.approx(hi, abs=0.15 * (hi - lo))
+    plain, grouped = paired_difference(a, b), paired_difference(a, b, groups=ids)
+    assert grouped["acc_pi_6"]["difference"] == plain["acc_pi_6"]["difference"]
+    width = plain["acc_pi_6"]["high"] - plain["acc_pi_6"]["low"]
+    assert grouped["acc_pi_6"]["low"] == pytest.approx(plain["acc_pi_6"]["low"], abs=0.15 * width)
+
+
+def test_grouped_differences_and_ratios_widen_with_shared_objects():
+    from mvkp_jax.bootstrap import accuracy_ratio, independent_difference, ratio_difference
+    _, a, groups = _eight_views_of_each(60, seed=2)
+    _, b, groups_b = _eight_views_of_each(60, seed=5)
+    shifted = a + 10.0  # a worse model on the same objects
+    for grouped, plain in (
+            (paired_difference(shifted, a, groups=groups), paired_difference(shifted, a)),
+            (independent_difference(a, b, groups_a=groups, groups_b=groups_b),
+             independent_difference(a, b))):
+        g, p = grouped["acc_pi_6"], plain["acc_pi_6"]
+        assert g["difference"] == p["difference"]
+        assert g["high"] - g["low"] > 2.0 * (p["high"] - p["low"])
+    ratio_g = accuracy_ratio(a, b, groups_a=groups, groups_b=groups_b)
+    ratio_p = accuracy_ratio(a, b)
+    assert ratio_g["ratio"] == pytest.approx(ratio_p["ratio"])
+    assert ratio_g["high"] - ratio_g["low"] > 2.0 * (ratio_p["high"] - ratio_p["low"])
+    kwargs = dict(paired_shifted=True, paired_base=True)
+    rd_g = ratio_difference(shifted, a, b, b, groups=(groups, groups, groups_b, groups_b),
+                            **kwargs)
+    rd_p = ratio_difference(shifted, a, b, b, **kwargs)
+    assert rd_g["difference"] == pytest.approx(rd_p["difference"])
+    assert rd_g["high"] - rd_g["low"] > 2.0 * (rd_p["high"] - rd_p["low"])
+
+
+def test_bad_groups_name_the_problem():
+    from mvkp_jax.bootstrap import independent_difference, ratio_difference
+    errors = np.arange(10.0)
+    with pytest.raises(ValueError, match=r"groups must give one group id per image: shape \(10,\)"):
+        metric_intervals(errors, groups=np.arange(9))
+    with pytest.raises(ValueError, match="groups_a and groups_b together"):
+        independent_difference(errors, errors, groups_a=np.arange(10))
+    with pytest.raises(ValueError, match="all four"):
+        ratio_difference(errors, errors, errors, errors, paired_shifted=True, paired_base=True,
+                         groups=(np.arange(10), None, np.arange(10), np.arange(10)))

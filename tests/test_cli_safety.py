@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import ml_collections
 import pytest
 from absl import logging
 from flax import nnx
@@ -171,13 +172,30 @@ def test_a_workdir_older_than_a_field_resumes_only_at_its_legacy_value(tmp_path)
     config.pose.test_time_flip, config.data.augment.flip_prob = False, 0.0
     config_checks.check_resume(config, workdir)  # what the code read in their absence
     for path, value in config_checks.LEGACY_DEFAULTS.items():
-        assert path in config_checks.flatten(config_checks.as_json(config))  # real fields
+        assert path in config_checks.flatten(config_checks.as_json(config), whole=())
         assert legacy_value(old, path) == value  # what the code reads from the old config
     config.pose.test_time_flip = True
     with pytest.raises(ConfigError, match=r"pose.test_time_flip: '<absent>' -> True"):
         config_checks.check_resume(config, workdir)
     config.pose.test_time_flip, config.data.augment.flip_prob = False, 0.5
     with pytest.raises(ConfigError, match=r"data.augment.flip_prob: '<absent>' -> 0.5"):
+        config_checks.check_resume(config, workdir)
+
+
+def test_a_workdir_older_than_the_schedule_kwargs_resumes_at_their_no_op_values(tmp_path):
+    old = smoke.get_config()
+    old.descriptor.schedule_kwargs = ml_collections.ConfigDict()  # as stored before session 17
+    old.pose.schedule_kwargs = ml_collections.ConfigDict()
+    workdir = _stored_workdir(tmp_path, old)
+    config = smoke.get_config()
+    assert config.pose.schedule_kwargs.warmup == 0
+    config_checks.check_resume(config, workdir)  # {} and the no-op values train alike
+    config.pose.schedule_kwargs.warmup = 500
+    with pytest.raises(ConfigError, match=r"pose.schedule_kwargs.warmup: '<absent>' -> 500"):
+        config_checks.check_resume(config, workdir)
+    config.pose.schedule_kwargs.warmup = 0
+    config.descriptor.schedule_kwargs.surprise = 1  # an open section's key: still compared
+    with pytest.raises(ConfigError, match=r"descriptor.schedule_kwargs.surprise"):
         config_checks.check_resume(config, workdir)
 
 

@@ -70,3 +70,27 @@ def test_evaluate_scores_any_predict_function():
     assert metrics["acc_pi_6"] == np.float64(2 / 3) or abs(metrics["acc_pi_6"] - 2 / 3) < 1e-9
     _, with_ci = scoring.evaluate(predict_fn, arrays, intervals=True)
     assert set(with_ci["ci95"]) >= {"med_err", "acc_pi_6"}
+    assert with_ci["ci95_resampled"] == "images"
+
+
+def test_evaluate_resamples_the_objects_when_the_split_knows_them():
+    from mvkp_jax.bootstrap import metric_intervals
+    rng = np.random.default_rng(0)
+    instances = np.repeat(np.arange(30), 8)  # 8 views of each of 30 objects
+    true = np.zeros((240, 3))
+    true[:, 0] = rng.uniform(0.0, 360.0, 240)
+    offset = np.repeat(rng.choice([5.0, 90.0], 30), 8)  # each object right or wrong in all views
+    arrays = {"image": np.zeros((240, 2, 2, 3), np.float32), "angles": true,
+              "instance": instances}
+
+    def predict_fn(images):
+        return {"angles": true + offset[:, None] * [1.0, 0.0, 0.0]}
+
+    predictions, metrics = scoring.evaluate(predict_fn, arrays, intervals=True)
+    np.testing.assert_array_equal(predictions["instance"], instances)
+    assert metrics["n_instances"] == 30 and metrics["ci95_resampled"] == "instances"
+    expected = metric_intervals(predictions["error_deg"], groups=instances)
+    assert metrics["ci95"]["acc_pi_6"] == pytest.approx(list(expected["acc_pi_6"]))
+    by_image = metric_intervals(predictions["error_deg"])["acc_pi_6"]
+    low, high = metrics["ci95"]["acc_pi_6"]
+    assert high - low > 2.0 * (by_image[1] - by_image[0])  # ~sqrt(8) wider

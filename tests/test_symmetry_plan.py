@@ -62,3 +62,21 @@ def test_same_angles_on_other_models_are_other_images():
     b = SplitErrors(base.plain, base.symmetric, base.true, models[::-1].copy())
     assert a.same_images(a) and a.same_images(base) and not a.same_images(b)
     assert not paired_differences({"test": a}, {"test": b})["test"]["paired"]
+
+
+def test_known_instances_are_resampled_as_groups():
+    from mvkp_jax import bootstrap
+
+    rng = np.random.default_rng(4)
+    instances = np.repeat(np.arange(25), 8)
+    plain = np.repeat(rng.choice([5.0, 90.0], 25), 8)
+    worse = np.where(rng.uniform(size=200) < 0.3, 120.0, plain)
+    true = rng.uniform(0, 360, (200, 3))
+    model = {"test": SplitErrors(worse, worse, true, instances=instances)}
+    reference = {"test": SplitErrors(plain, plain, true, instances=instances)}
+    d = paired_differences(model, reference)["test"]["acc_pi_6"]
+    assert d == bootstrap.paired_difference(worse, plain, groups=instances)["acc_pi_6"]
+    images = paired_differences({"test": SplitErrors(worse, worse, true)},
+                                {"test": SplitErrors(plain, plain, true)})["test"]["acc_pi_6"]
+    assert d["difference"] == images["difference"]
+    assert d["high"] - d["low"] > images["high"] - images["low"]

@@ -42,6 +42,28 @@ def test_step_schedule_is_the_authors_decay():
         [1.0, 1.0, 0.1, 0.1, 0.01])
 
 
+def test_cosine_warmup_from_the_command_line_reaches_the_optimizer(monkeypatch):
+    from absl import flags
+    from ml_collections import config_flags
+
+    argv = ["train", f"--config={REPO / 'experiments/configs/smoke.py'}",
+            "--config.pose.schedule_kwargs.warmup=4", "--config.pose.steps=20"]
+    monkeypatch.setattr(sys, "argv", argv)  # config_flags reads the overrides it defines here
+    holder = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", argv[1].split("=", 1)[1], flag_values=holder)
+    holder(argv)
+    section = holder.config.pose
+    schedule = SCHEDULES[section.schedule](1e-3, section.steps, **section.schedule_kwargs)
+    # Hand-derived: a linear ramp 0 -> lr over 4 steps, then cosine over the other 16 to lr/100.
+    expected = [0.0, 2.5e-4, 5e-4, 1e-3, 1e-3 * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * 8 / 16)))]
+    assert [float(schedule(t)) for t in (0, 1, 2, 4, 12)] == pytest.approx(expected)
+    tx = make_optimizer("adam", 1e-3, steps=section.steps, schedule=section.schedule,
+                        schedule_kwargs=section.schedule_kwargs)
+    params = {"w": jnp.ones(3)}
+    updates, _ = tx.update({"w": jnp.ones(3)}, tx.init(params), params)
+    np.testing.assert_array_equal(np.asarray(updates["w"]), 0.0)  # step 0 of the ramp: lr 0
+
+
 def test_sgd_step_matches_hand_update():
     model = nnx.Linear(2, 1, rngs=nnx.Rngs(0))
     tx = make_optimizer("sgd", 0.1, steps=1, momentum=0.0)

@@ -8,6 +8,7 @@ import ml_collections
 from ml_collections import config_dict
 
 from mvkp_jax import losses
+from mvkp_jax.train.optim import SCHEDULE_KWARGS
 
 
 def _loss_section(name: str) -> ml_collections.ConfigDict:
@@ -97,7 +98,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.descriptor.learning_rate = 1e-3
     c.descriptor.weight_decay = 0.0
     c.descriptor.schedule = "cosine"
-    c.descriptor.schedule_kwargs = ml_collections.ConfigDict()
+    # The built-in schedules' keyword arguments (optim.SCHEDULE_KWARGS: cosine's warmup,
+    # step's every and factor), here since --config.<field> can set only existing fields.
+    c.descriptor.schedule_kwargs = ml_collections.ConfigDict(SCHEDULE_KWARGS)
     c.descriptor.loss = "contrastive"  # a name in losses.LOSSES or "package.module:callable"
     # One section of hyper-parameters per built-in loss, filled from the loss's own keyword
     # defaults (e.g. --config.descriptor.loss_kwargs.infonce.temperature=0.05); only the
@@ -127,7 +130,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.pose.learning_rate = 1e-3
     c.pose.weight_decay = 1e-4
     c.pose.schedule = "cosine"
-    c.pose.schedule_kwargs = ml_collections.ConfigDict()
+    c.pose.schedule_kwargs = ml_collections.ConfigDict(SCHEDULE_KWARGS)
     c.pose.loss = "render_for_cnn"
     c.pose.loss_weights = (1.0, 0.5, 0.5)
     # CPU budgets leave the descriptors weak (quick: PCK@8px 0.28), so stage 2 may adapt

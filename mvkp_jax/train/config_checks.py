@@ -101,7 +101,8 @@ def _describe(path: str, old: Any, new: Any) -> str:
 def resume_differences(stored: Mapping[str, Any], config: ml_collections.ConfigDict, *,
                        workdir: Path) -> list[str]:
     """The differences of ``config`` from a workdir's stored config that forbid resuming."""
-    old, new = flatten(as_json(stored)), flatten(as_json(config))
+    # Open sections key by key, so that a key added to one (a LEGACY_DEFAULTS path) resumes.
+    old, new = flatten(as_json(stored), whole=()), flatten(as_json(config), whole=())
     missing = object()
     differences = []
     for path in sorted(set(old) | set(new)):
