@@ -71,6 +71,16 @@ def _group_ids(name: str, groups: ArrayLike | None, size: int) -> np.ndarray | N
     return np.unique(g, return_inverse=True)[1].ravel()
 
 
+def _group_id_pair(groups_a: ArrayLike | None, groups_b: ArrayLike | None, size_a: int,
+                   size_b: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``_group_ids`` of two image sets, given for both or for neither."""
+    ids_a, ids_b = _group_ids("groups_a", groups_a, size_a), _group_ids("groups_b", groups_b,
+                                                                        size_b)
+    if (ids_a is None) != (ids_b is None):
+        raise ValueError("give groups_a and groups_b together, or neither")
+    return ids_a, ids_b
+
+
 def _resample_weights(ids: np.ndarray, num_resamples: int, rng: np.random.Generator
                       ) -> np.ndarray:
     """(R, B) how often each image is drawn when its groups are resampled with replacement."""
@@ -162,10 +172,7 @@ def independent_difference(errors_a: ArrayLike, errors_b: ArrayLike, *,
       groups_a, groups_b: each image's group (both or neither): resample groups, not images.
     """
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
-    ids_a, ids_b = _group_ids("groups_a", groups_a, a.size), _group_ids("groups_b", groups_b,
-                                                                        b.size)
-    if (ids_a is None) != (ids_b is None):
-        raise ValueError("give groups_a and groups_b together, or neither")
+    ids_a, ids_b = _group_id_pair(groups_a, groups_b, a.size, b.size)
     if ids_a is not None:
         return _grouped_differences(a, b, ids_a, ids_b, level=level,
                                     num_resamples=num_resamples, seed=seed)
@@ -219,10 +226,7 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
     a, b = _errors("errors_a", errors_a), _errors("errors_b", errors_b)
     if not np.any(b < threshold_deg):
         return {"ratio": None, "low": None, "high": None}
-    ids_a, ids_b = _group_ids("groups_a", groups_a, a.size), _group_ids("groups_b", groups_b,
-                                                                        b.size)
-    if (ids_a is None) != (ids_b is None):
-        raise ValueError("give groups_a and groups_b together, or neither")
+    ids_a, ids_b = _group_id_pair(groups_a, groups_b, a.size, b.size)
     if ids_a is not None:
         rng = np.random.default_rng(seed)
         acc_a, acc_b = (_weighted_accuracy(x, _resample_weights(ids, num_resamples, rng),
