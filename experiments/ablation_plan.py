@@ -105,6 +105,29 @@ def apply_overrides(config, overrides: dict):
     return config
 
 
+def shared_instances(predictions: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
+    """The (B,) instance ids of the test images every run scored, so that intervals resample
+    objects (``bootstrap``); None when a run's predictions predate them (then images are
+    resampled). Runs whose ids differ were not scored on the same images: an error."""
+    ids = [p.get("instance") for p in predictions.values()]
+    if any(i is None for i in ids):
+        return None
+    first = np.asarray(ids[0])
+    for name, i in zip(predictions, ids):
+        if not np.array_equal(np.asarray(i), first):
+            raise ValueError(f"{name} was scored on other test images than "
+                             f"{next(iter(predictions))} (their instance ids differ), so "
+                             "their errors cannot be paired")
+    return first
+
+
+def resampled(groups: np.ndarray | None, num_images: int) -> str:
+    """What an interval resampled, for a table's caption."""
+    if groups is None:
+        return f"resampling the {num_images} test images"
+    return f"resampling the {np.unique(groups).size} objects of the {num_images} test images"
+
+
 def write_summary(root: Path, ablation: str, config, results: dict, workdirs: dict) -> str:
     """Write ``table.md``, ``results.json`` and plots for finished variants; returns the table.
 
@@ -113,16 +136,23 @@ def write_summary(root: Path, ablation: str, config, results: dict, workdirs: di
     the reference's by paired bootstrap.
     """
     names = list(results)
-    errors = {n: evaluation.load_predictions(workdirs[n])["error_deg"] for n in names}
-    differences = {a if b == names[0] else f"{a} minus {b}": paired_difference(errors[a], errors[b])
+    predictions = {n: evaluation.load_predictions(workdirs[n]) for n in names}
+    errors = {n: p["error_deg"] for n, p in predictions.items()}
+    groups = shared_instances(predictions)
+    differences = {a if b == names[0] else f"{a} minus {b}":
+                   paired_difference(errors[a], errors[b], groups=groups)
                    for a, b in comparisons(ablation, names)}
     table = format_metrics_table(results)
     if differences:
-        table += "\n\n" + format_differences_table(names[0], differences)
+        table += (f"\n\nPaired differences, 95% bootstrap intervals "
+                  f"{resampled(groups, errors[names[0]].size)}:\n\n"
+                  + format_differences_table(names[0], differences))
     atomic.write_text(root / "table.md", f"# Ablation: {ablation} ({config.category}, "
                                          f"config {config.name})\n\n{table}\n")
     atomic.write_json(root / "results.json",
-                      {"metrics": results, f"minus {names[0]}": differences}, indent=2)
+                      {"metrics": results, f"minus {names[0]}": differences,
+                       "intervals_resample": resampled(groups, errors[names[0]].size)},
+                      indent=2)
     if ablation in ("views", "labels"):
         ci = {n: results[n].get("ci95", {}) for n in names}  # 95% bootstrap intervals
         _plot_sweep(root, ablation, config, names,
@@ -154,17 +184,23 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     spread; each comparison (``comparisons``) the mean paired difference with its interval.
     """
     names = list(workdirs)
-    errors = {n: np.stack([evaluation.load_predictions(w)["error_deg"] for w in workdirs[n]])
+    predictions = {f"{n} ({w})": evaluation.load_predictions(w) for n in names
+                   for w in workdirs[n]}
+    groups = shared_instances(predictions)
+    errors = {n: np.stack([predictions[f"{n} ({w})"]["error_deg"] for w in workdirs[n]])
               for n in names}
-    per_variant = {n: seeded_interval(errors[n]) for n in names}
+    per_variant = {n: seeded_interval(errors[n], groups=groups) for n in names}
     per_run = {n: [viewpoint_metrics(e) for e in errors[n]] for n in names}
     accs = {n: {k: [float(m[k]) for m in per_run[n]] for k in ACC_THRESHOLDS_DEG}
             for n in names}
     pairs = comparisons(ablation, names)
-    differences = {f"{a} minus {b}": seeded_difference(errors[a], errors[b]) for a, b in pairs}
+    differences = {f"{a} minus {b}": seeded_difference(errors[a], errors[b], groups=groups)
+                   for a, b in pairs}
+    num_images = errors[names[0]].shape[1]
     lines = [f"# Ablation: {ablation} ({config.category}, config {config.name}, "
-             f"seeds {seeds}, {errors[names[0]].shape[1]} test images)", "",
-             "Mean over seeds [95% two-level bootstrap interval: seeds and images] "
+             f"seeds {seeds}, {num_images} test images)", "",
+             "Mean over seeds [95% two-level bootstrap interval: resampling the seeds and, "
+             f"independently, {resampled(groups, num_images).removeprefix('resampling ')}] "
              "(seed-to-seed standard deviation):", "",
              "| variant | MedErr (deg) | Acc_pi/6 | Acc_pi/8 | Acc_pi/12 |",
              "|---|---:|---:|---:|---:|"]
@@ -187,12 +223,14 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
         lines += [f"| {k} | {_fmt(d['acc_pi_8'], 3)} | {_fmt(d['acc_pi_12'], 3)} | "
                   f"{_per_seed(d['acc_pi_8'], 3)} | {_per_seed(d['acc_pi_12'], 3)} |"
                   for k, d in differences.items()]
-    curve_differences = {f"{a} minus {b}": seeded_curve_difference(errors[a], errors[b])
+    curve_differences = {f"{a} minus {b}": seeded_curve_difference(errors[a], errors[b],
+                                                                    groups=groups)
                          for a, b in pairs}
     table = "\n".join(lines)
     atomic.write_text(root / "table.md", table + "\n")
     atomic.write_json(root / "results.json",
-                      {"seeds": seeds, "variants": per_variant, "accuracies_per_seed": accs,
+                      {"seeds": seeds, "intervals_resample": resampled(groups, num_images),
+                       "variants": per_variant, "accuracies_per_seed": accs,
                        "differences": differences, "curve_differences": curve_differences,
                        "workdirs": {n: [str(w) for w in ws] for n, ws in workdirs.items()}},
                       indent=2)

@@ -30,9 +30,13 @@ def selective_gain(errors_deg: np.ndarray, score: np.ndarray,
 
 
 def score_split(estimator: PoseEstimator, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-image geodesic errors (N,) and raw confidences (N,) of one split."""
+    """Per-image geodesic errors (N,), raw confidences (N,) and, where the split records
+    them, instance ids (N,) of one split."""
     predictions, _ = scoring.evaluate(estimator_predict_fn(estimator), arrays)
-    return {"errors": predictions["error_deg"], "raw": predictions["raw_confidence"]}
+    out = {"errors": predictions["error_deg"], "raw": predictions["raw_confidence"]}
+    if "instance" in predictions:
+        out["instance"] = predictions["instance"]
+    return out
 
 
 def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
@@ -47,9 +51,12 @@ def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
     rows = {}
     for split, plain in scored[False].items():
         flipped = scored[True][split]
-        diff = bootstrap.paired_difference(flipped["errors"], plain["errors"])
+        # Views of one object are not independent draws: resample objects where known.
+        instances = plain.get("instance")
+        diff = bootstrap.paired_difference(flipped["errors"], plain["errors"], groups=instances)
         rows[split] = {
             "n": int(plain["errors"].size),
+            "n_instances": None if instances is None else int(np.unique(instances).size),
             **{name: {"med_err": float(np.median(s["errors"])),
                       "acc_pi_6": float(np.mean(s["errors"] < THRESHOLD_DEG)),
                       "selective_gain": selective_gain(s["errors"], s["raw"])}
@@ -60,15 +67,18 @@ def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
 
 
 def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
-    """Markdown rows of ``{workdir: compare_workdir(workdir)}``."""
-    lines = ["| workdir | split | n | MedErr plain -> flip | Acc_pi/6 plain -> flip | "
+    """Markdown rows of ``{workdir: compare_workdir(workdir)}``; n: images (objects), the
+    interval resampling the objects where the split records them."""
+    lines = ["| workdir | split | n (objects) | MedErr plain -> flip | Acc_pi/6 plain -> flip | "
              "Acc_pi/6 flip minus plain [95%] | selective gain plain -> flip |",
              "|---|---|---:|---|---|---|---|"]
     for workdir, rows in results.items():
         for split, r in rows.items():
             d = r["difference"]["acc_pi_6"]
+            objects = "" if r.get("n_instances") is None else f" ({r['n_instances']})"
             lines.append(
-                f"| {Path(workdir).name} | {split} | {r['n']} | {r['plain']['med_err']:.1f} -> "
+                f"| {Path(workdir).name} | {split} | {r['n']}{objects} | "
+                f"{r['plain']['med_err']:.1f} -> "
                 f"{r['flip']['med_err']:.1f} | {r['plain']['acc_pi_6']:.3f} -> "
                 f"{r['flip']['acc_pi_6']:.3f} | {d['difference']:+.3f} [{d['low']:+.3f}, "
                 f"{d['high']:+.3f}] | {r['plain']['selective_gain']:+.3f} -> "

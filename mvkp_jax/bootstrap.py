@@ -2,14 +2,15 @@
 read together with their sampling noise.
 
 ``metric_intervals(errors)`` gives percentile-bootstrap intervals of MedErr and Acc_pi/6,
-pi/8 and pi/12 on one test set. ``paired_difference(errors_a, errors_b)`` gives the difference between two
-models scored on the SAME images, resampling images jointly (paired): far tighter than
-comparing two separate intervals, and what an ablation table should show.
+pi/8 and pi/12 on one test set. ``paired_difference(errors_a, errors_b)`` gives the
+difference between two models scored on the SAME images, resampling images jointly (paired):
+far tighter than comparing two separate intervals, and what an ablation table should show.
+The ``seeded_*`` functions do the same over several training seeds (a two-level bootstrap).
 
 Where several images show one object (a synthetic set renders 8 views of each model), the
 images are not independent draws: pass ``groups`` (an id per image, e.g. the instance id) and
 whole groups are resampled instead (a cluster bootstrap), which widens the interval to what
-another draw of objects would give.
+another draw of objects would give. Every function here takes them.
 
 Example:
   >>> d = paired_difference(errors_m3, errors_m1)["med_err"]  # m=3 minus m=1, degrees
@@ -326,25 +327,48 @@ def _seeded_arrays(*arrays: ArrayLike) -> list[np.ndarray]:
     return out
 
 
-def _two_level(value, shape: tuple[int, int], *, level: float, num_resamples: int,
-               seed: int):
+def _column_sampler(size: int, ids: np.ndarray | None):
+    """``draw(rng)`` -> (1, L) indices of one resample of ``size`` images: ``size`` images
+    with replacement (L = size), or, given ids (B,) 0..G-1, G whole groups with replacement,
+    each bringing all its images (L varies with the groups drawn)."""
+    if ids is None:
+        return lambda rng: rng.integers(0, size, size)[None, :]
+    order = np.argsort(ids, kind="stable")
+    sizes = np.bincount(ids)
+    starts = np.cumsum(sizes) - sizes  # where each group's images begin in ``order``
+
+    def draw(rng: np.random.Generator) -> np.ndarray:
+        drawn = rng.integers(0, sizes.size, sizes.size)
+        lengths = sizes[drawn]
+        ends = np.cumsum(lengths)
+        offsets = np.repeat(starts[drawn] - (ends - lengths), lengths)
+        return order[offsets + np.arange(ends[-1])][None, :]
+    return draw
+
+
+def _two_level(value, shape: tuple[int, int], *, groups: ArrayLike | None, level: float,
+               num_resamples: int, seed: int):
     """Percentile interval (low, high) of ``value(rows, cols)`` (the mean over the drawn seeds
     of a per-seed statistic, a scalar or an array) when seeds and, independently, one shared
-    set of images are resampled; rows (S, 1) and cols (1, B) index the (S, B) errors."""
+    set of images (or, with ``groups`` (B,), of whole groups) are resampled; rows (S, 1) and
+    cols (1, L) index the (S, B) errors."""
     s_count, n = shape
+    columns = _column_sampler(n, _group_ids("groups", groups, n))
     rng = np.random.default_rng(seed)
-    draws = np.array([value(rng.integers(0, s_count, s_count)[:, None],
-                            rng.integers(0, n, n)[None, :]) for _ in range(num_resamples)])
+    draws = np.array([value(rng.integers(0, s_count, s_count)[:, None], columns(rng))
+                      for _ in range(num_resamples)])
     tail = (1.0 - level) / 2.0
     return np.quantile(draws, tail, axis=0), np.quantile(draws, 1.0 - tail, axis=0)
 
 
-def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: int = 2000,
-                    seed: int = 0) -> dict[str, dict[str, float]]:
+def seeded_interval(errors: ArrayLike, *, groups: ArrayLike | None = None,
+                    level: float = 0.95, num_resamples: int = 2000, seed: int = 0
+                    ) -> dict[str, dict[str, float]]:
     """A metric's mean over training seeds, with a two-level bootstrap interval.
 
     Args:
       errors: (S, B) errors in degrees; row s is the run with seed s on the same B images.
+      groups: (B,) each image's group (e.g. instance id): resample groups, not images.
     Returns:
       ``{"med_err": {...}, "acc_pi_6": {...}, "acc_pi_8": ..., "acc_pi_12": ...}``, each
       {"value" (mean over seeds), "low", "high", "per_seed": [S floats], "seed_sd" (ddof 1;
@@ -356,12 +380,14 @@ def seeded_interval(errors: ArrayLike, *, level: float = 0.95, num_resamples: in
     for key, statistic in STATISTICS.items():
         per_seed = statistic(e, axis=-1)
         low, high = _two_level(lambda r, c, f=statistic: np.mean(f(e[r, c], axis=-1)),
-                               e.shape, level=level, num_resamples=num_resamples, seed=seed)
+                               e.shape, groups=groups, level=level,
+                               num_resamples=num_resamples, seed=seed)
         out[key] = _over_seeds("value", per_seed, float(low), float(high))
     return out
 
 
-def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float = 0.95,
+def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *,
+                      groups: ArrayLike | None = None, level: float = 0.95,
                       num_resamples: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
     """Metric of A minus metric of B over several training seeds, with its interval.
 
@@ -373,6 +399,8 @@ def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
     Args:
       errors_a, errors_b: (S, B) errors in degrees: row s is the run with seed s, column i
         the same test image in every row and in both arrays.
+      groups: (B,) each image's group (e.g. instance id): the images drawn are those of
+        whole groups drawn with replacement, since views of one object are not independent.
     Returns:
       ``{"med_err": {...}, "acc_pi_6": {...}, "acc_pi_8": ..., "acc_pi_12": ...}``, each
       {"difference", "low", "high", "per_seed": [S floats], "seed_sd": float} (seed_sd: the
@@ -384,14 +412,15 @@ def seeded_difference(errors_a: ArrayLike, errors_b: ArrayLike, *, level: float 
         def diff(r, c, f=statistic):
             return np.mean(f(a[r, c], axis=-1) - f(b[r, c], axis=-1))
         per_seed = statistic(a, axis=-1) - statistic(b, axis=-1)
-        low, high = _two_level(diff, a.shape, level=level, num_resamples=num_resamples,
-                               seed=seed)
+        low, high = _two_level(diff, a.shape, groups=groups, level=level,
+                               num_resamples=num_resamples, seed=seed)
         out[key] = _over_seeds("difference", per_seed, float(low), float(high))
     return out
 
 
 def seeded_curve_difference(errors_a: ArrayLike, errors_b: ArrayLike,
-                            thresholds_deg: ArrayLike | None = None, *, level: float = 0.95,
+                            thresholds_deg: ArrayLike | None = None, *,
+                            groups: ArrayLike | None = None, level: float = 0.95,
                             num_resamples: int = 2000, seed: int = 0) -> dict[str, list]:
     """Acc_theta of A minus Acc_theta of B along the whole curve, over several seeds.
 
@@ -403,6 +432,7 @@ def seeded_curve_difference(errors_a: ArrayLike, errors_b: ArrayLike,
     Args:
       errors_a, errors_b: (S, B) errors in degrees, as in ``seeded_difference``.
       thresholds_deg: (T,) increasing thresholds in degrees; default 0, 1, ..., 180.
+      groups: (B,) each image's group, as in ``seeded_difference``.
     Returns:
       ``{"theta_deg", "difference", "low", "high"}``: lists of T floats, and ``"per_seed"``:
       S lists of T floats.
@@ -427,8 +457,8 @@ def seeded_curve_difference(errors_a: ArrayLike, errors_b: ArrayLike,
         return np.cumsum(counts[0] - counts[1], axis=1)[:, :-1] / cols.size
 
     per_seed = curves(np.arange(s_count)[:, None], np.arange(n)[None, :])
-    low, high = _two_level(lambda r, c: curves(r, c).mean(axis=0), a.shape, level=level,
-                           num_resamples=num_resamples, seed=seed)
+    low, high = _two_level(lambda r, c: curves(r, c).mean(axis=0), a.shape, groups=groups,
+                           level=level, num_resamples=num_resamples, seed=seed)
     return {"theta_deg": theta.tolist(), "difference": per_seed.mean(axis=0).tolist(),
             "low": low.tolist(), "high": high.tolist(), "per_seed": per_seed.tolist()}
 

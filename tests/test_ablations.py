@@ -37,11 +37,12 @@ def test_overrides_copy_and_reject_unknown_fields():
 
 
 
-def _fake_run(workdir, errors):
+def _fake_run(workdir, errors, instance=None):
     (workdir / "report").mkdir(parents=True)
     zeros = np.zeros((len(errors), 3))
+    extra = {} if instance is None else {"instance": np.asarray(instance)}
     np.savez(workdir / "report" / "test_predictions.npz", predicted=zeros, true=zeros,
-             error_deg=np.asarray(errors), confidence=np.ones(len(errors)))
+             error_deg=np.asarray(errors), confidence=np.ones(len(errors)), **extra)
     return viewpoint_metrics(errors)
 
 
@@ -270,3 +271,46 @@ def test_labels_beyond_the_training_images_fail_before_training(tmp_path):
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "--labels=100000" in proc.stderr and "pose-labelled training images" in proc.stderr
     assert not list(tmp_path.rglob("checkpoints"))  # nothing trained
+
+
+def test_seeded_summary_resamples_objects_where_the_predictions_record_them(tmp_path):
+    """With instance ids in every run's predictions the two-level intervals are the grouped
+    ones (``seeded_difference(groups=...)``) and the tables say what was resampled; without
+    them (older runs), images, as the caption then says."""
+    from mvkp_jax.bootstrap import seeded_difference, seeded_interval
+    rng = np.random.default_rng(1)
+    instance = np.repeat(np.arange(40), 8)
+    base = rng.uniform(0, 90, (2, 320))
+    scales = {"m=1": 1.0, "m=3": 0.6}
+    for with_ids in (True, False):
+        root = tmp_path / str(with_ids)
+        workdirs = {n: [] for n in scales}
+        for name, scale in scales.items():
+            for s in range(2):
+                w = root / f"{name}_seed{s}"
+                _fake_run(w, base[s] * scale, instance if with_ids else None)
+                workdirs[name].append(w)
+        table = ablations.write_seeded_summary(root, "views", quick.get_config(), workdirs,
+                                               [0, 1])
+        saved = json.loads((root / "results.json").read_text())
+        groups = instance if with_ids else None
+        expected = seeded_difference(0.6 * base, base, groups=groups)["acc_pi_6"]
+        got = saved["differences"]["m=3 minus m=1"]["acc_pi_6"]
+        assert (got["low"], got["high"]) == pytest.approx((expected["low"], expected["high"]))
+        variant = seeded_interval(base, groups=groups)["med_err"]
+        assert saved["variants"]["m=1"]["med_err"]["low"] == pytest.approx(variant["low"])
+        caption = ("the 40 objects of the 320 test images" if with_ids
+                   else "the 320 test images")
+        assert caption in table and saved["intervals_resample"].endswith(caption)
+
+
+def test_summaries_refuse_runs_scored_on_other_images(tmp_path):
+    instance = np.repeat(np.arange(10), 4)
+    errors = np.random.default_rng(2).uniform(0, 90, 40)
+    results = {"m=1": _fake_run(tmp_path / "m=1", errors, instance),
+               "m=3": _fake_run(tmp_path / "m=3", errors, instance[::-1])}
+    workdirs = {n: tmp_path / n for n in results}
+    with pytest.raises(ValueError, match="other test images"):
+        ablations.write_summary(tmp_path, "views", quick.get_config(), results, workdirs)
+    paired = ablations.shared_instances({"a": {"instance": instance}, "b": {}})
+    assert paired is None  # a run from before instance ids: images are resampled

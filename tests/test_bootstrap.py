@@ -283,3 +283,66 @@ def test_bad_groups_name_the_problem():
     with pytest.raises(ValueError, match="all four"):
         ratio_difference(errors, errors, errors, errors, paired_shifted=True, paired_base=True,
                          groups=(np.arange(10), None, np.arange(10), np.arange(10)))
+
+
+def test_seeded_groups_of_identical_copies_give_the_image_interval_of_one_copy_each():
+    """8 identical views per object, resampled by object: every resample is the one-copy
+    resample with each image repeated 8 times, which leaves medians and accuracies as they
+    are, so the intervals equal the one-copy image intervals (the draws use the same rng)."""
+    from mvkp_jax.bootstrap import seeded_curve_difference, seeded_difference, seeded_interval
+    rng = np.random.default_rng(5)
+    b = rng.uniform(0, 90, (3, 60))
+    a = b * rng.uniform(0.4, 1.3, (3, 60))
+    # The 480 views in shuffled order, labelled by any ids increasing with the object (so
+    # that group k is object k and both bootstraps draw the same objects).
+    copies = rng.permutation(np.repeat(np.arange(60), 8))
+    a8, b8, ids = a[:, copies], b[:, copies], 3 * copies + 100
+    for grouped, plain in (
+            (seeded_difference(a8, b8, groups=ids, num_resamples=300),
+             seeded_difference(a, b, num_resamples=300)),
+            (seeded_interval(a8, groups=ids, num_resamples=300),
+             seeded_interval(a, num_resamples=300))):
+        for key in plain:
+            for field in ("low", "high", "per_seed"):
+                np.testing.assert_allclose(grouped[key][field], plain[key][field],
+                                           atol=1e-12, err_msg=f"{key} {field}")
+    curve8 = seeded_curve_difference(a8, b8, [10.0, 30.0], groups=ids, num_resamples=200)
+    curve = seeded_curve_difference(a, b, [10.0, 30.0], num_resamples=200)
+    np.testing.assert_allclose(curve8["low"], curve["low"], atol=1e-12)
+    np.testing.assert_allclose(curve8["high"], curve["high"], atol=1e-12)
+    # Resampling the 480 images as independent draws is far too narrow for 60 objects.
+    wide = seeded_difference(a8, b8, groups=ids, num_resamples=300)["acc_pi_6"]
+    narrow = seeded_difference(a8, b8, num_resamples=300)["acc_pi_6"]
+    assert narrow["high"] - narrow["low"] < 0.75 * (wide["high"] - wide["low"])
+
+
+def test_seeded_singleton_groups_are_the_image_bootstrap_and_bad_groups_fail():
+    from mvkp_jax.bootstrap import seeded_difference
+    rng = np.random.default_rng(6)
+    a, b = rng.uniform(0, 90, (2, 80)), rng.uniform(0, 90, (2, 80))
+    grouped = seeded_difference(a, b, groups=np.arange(80), num_resamples=200)
+    plain = seeded_difference(a, b, num_resamples=200)
+    for key in plain:
+        assert grouped[key]["low"] == pytest.approx(plain[key]["low"], abs=1e-12)
+        assert grouped[key]["high"] == pytest.approx(plain[key]["high"], abs=1e-12)
+    with pytest.raises(ValueError, match=r"groups must give one group id per image"):
+        seeded_difference(a, b, groups=np.arange(79))
+
+
+def test_seeded_groups_of_unequal_size_draw_whole_groups():
+    """Groups of 1, 2 and 5 images, each image's error its group's id: a resample's images
+    are whole groups, so the number of images with each error is a multiple of its size."""
+    from mvkp_jax.bootstrap import _column_sampler
+    ids = np.array([2, 0, 2, 1, 2, 1, 2, 2])       # sizes 1, 2, 5, shuffled
+    draw = _column_sampler(ids.size, ids)
+    rng = np.random.default_rng(7)
+    sizes = np.bincount(ids)
+    for _ in range(50):
+        cols = draw(rng)
+        assert cols.shape[0] == 1
+        counts = np.bincount(ids[cols.ravel()], minlength=3)
+        assert np.all(counts % sizes == 0)
+        assert counts.sum() == cols.size and np.sum(counts // sizes) == 3
+        for g in range(3):  # every drawn copy of a group brings each of its images once
+            per_image = np.bincount(cols.ravel(), minlength=ids.size)[ids == g]
+            assert np.all(per_image == per_image[0])
