@@ -16,7 +16,8 @@ import jax
 import ml_collections
 
 from mvkp_jax.data.batch import SUPERVISIONS  # noqa: F401 - SUPERVISIONS: CLI
-from mvkp_jax.data.sources import ExperimentData, prepare_data
+from mvkp_jax import provenance
+from mvkp_jax.data.sources import ExperimentData, prepare_data, synthetic_root
 from mvkp_jax.errors import ConfigError
 from mvkp_jax.stages import (
     train_baseline_stage,
@@ -25,7 +26,7 @@ from mvkp_jax.stages import (
 )
 from mvkp_jax.train import sharding
 from mvkp_jax.train.config_checks import check_resume, validate_config
-from mvkp_jax.workdir import save_config
+from mvkp_jax.workdir import save_config, templates_path
 from mvkp_jax.workdir_lock import WorkdirLock
 
 
@@ -55,6 +56,15 @@ def _prepare_data_once(config, workdir: Path) -> ExperimentData:
     data = prepare_data(config, workdir) if sharding.is_primary() else None
     multihost_utils.sync_global_devices("mvkp_jax: data prepared")
     return data if data is not None else prepare_data(config, workdir)
+
+
+def _record_environment(config, workdir: Path) -> None:
+    """``provenance.record_run``: this machine and software, and fingerprints of the synthetic
+    set and the template renders, appended to ``<workdir>/environment.json``."""
+    data = None
+    if config.data.source == "synthetic":
+        data = provenance.synthetic_set_fingerprint(synthetic_root(config, workdir))
+    provenance.record_run(workdir, data=data, templates=templates_path(workdir))
 
 
 STAGE_CHOICES = ("all", "descriptor")
@@ -90,6 +100,8 @@ def _train_and_evaluate(config, workdir: Path, *, evaluate: bool, stages: str):
     writer = sharding.make_writer(workdir, tensorboard=bool(config.tensorboard))
     try:
         data = _prepare_data_once(config, workdir)
+        if sharding.is_primary():
+            _record_environment(config, workdir)
         if config.method == "baseline":
             train_baseline_stage(config, workdir, data, writer)
         else:

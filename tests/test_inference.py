@@ -158,6 +158,7 @@ def test_selective_gain_by_hand():
 
 def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
     from experiments.flip_plan import compare_workdir
+    from mvkp_jax.bootstrap import paired_difference
     from mvkp_jax.metrics import pose_errors_deg
 
     workdir = workdirs["method"]
@@ -178,6 +179,11 @@ def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
     assert d["difference"] == pytest.approx(np.mean(saved["error_deg"] < 30.0)
                                             - np.mean(plain < 30.0))
     assert d["low"] <= d["difference"] <= d["high"]
+    # Views of one chair are resampled together, as the reports' intervals are.
+    assert rows["test"]["n_instances"] == np.unique(saved["instance"]).size
+    grouped = paired_difference(saved["error_deg"], plain, groups=saved["instance"])
+    assert (d["low"], d["high"]) == pytest.approx((grouped["acc_pi_6"]["low"],
+                                                   grouped["acc_pi_6"]["high"]))
 
 
 def test_symmetry_gap_pairs_the_baseline_with_the_method(workdirs, tmp_path):
@@ -215,3 +221,17 @@ def test_a_calibration_fitted_with_the_other_flip_setting_is_not_applied(workdir
     without = PoseEstimator.from_checkpoint(workdir, test_time_flip=False).predict(images)
     assert not without["calibrated"].any()
     np.testing.assert_array_equal(without["confidence"], without["raw_confidence"])
+
+
+def test_training_recorded_its_environment_and_fingerprints_of_its_data(workdirs):
+    from mvkp_jax import provenance
+    from mvkp_jax.data.sources import synthetic_root
+    from mvkp_jax.workdir import load_config, templates_path
+
+    workdir = workdirs["method"]
+    (run,) = provenance.read_runs(workdir)
+    root = synthetic_root(load_config(workdir), workdir)
+    assert run["data"] == provenance.synthetic_set_fingerprint(root)
+    assert run["data"]["num_images"] == len(list((root / "images").iterdir()))
+    assert run["templates"] == provenance.arrays_fingerprint(templates_path(workdir))
+    assert run["environment"]["cpu"] == provenance.environment()["cpu"]

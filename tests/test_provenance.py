@@ -1,0 +1,96 @@
+"""The run record: environment, fingerprints that see one changed byte but not a write
+time, and the workdir's environment.json."""
+
+import json
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+from mvkp_jax import provenance
+
+
+def test_environment_names_the_cpu_flags_and_package_versions_it_runs_with():
+    import jax
+
+    env = provenance.environment()
+    assert env["packages"]["jax"] == jax.__version__
+    assert env["packages"]["numpy"] == np.__version__
+    flags = set()
+    with open("/proc/cpuinfo") as f:
+        for line in f:
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
+    assert env["cpu"]["simd"] == [f for f in provenance.SIMD_FLAGS if f in flags]
+    assert json.loads(json.dumps(env)) == env  # what environment.json stores
+
+
+def _synthetic_like(root, pixels):
+    (root / "images").mkdir(parents=True)
+    for i, value in enumerate(pixels):
+        (root / "images" / f"{i:06d}.png").write_bytes(bytes([value]) * 64)
+    np.savez(root / "annotations.npz", angles=np.arange(6.0).reshape(2, 3),
+             split=np.array(["train", "test"]))
+
+
+def test_set_fingerprint_sees_a_changed_pixel_or_name_and_not_a_copy(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _synthetic_like(a, [1, 2, 3])
+    shutil.copytree(a, b)
+    fa, fb = provenance.synthetic_set_fingerprint(a), provenance.synthetic_set_fingerprint(b)
+    assert fa["images"] == fb["images"] and fa["annotations"] == fb["annotations"]
+    assert fa["num_images"] == 3
+    raw = bytearray((b / "images" / "000001.png").read_bytes())
+    raw[10] ^= 1
+    (b / "images" / "000001.png").write_bytes(bytes(raw))
+    assert provenance.synthetic_set_fingerprint(b)["images"] != fa["images"]
+    (b / "images" / "000001.png").write_bytes(bytes([2]) * 64)  # restored
+    assert provenance.synthetic_set_fingerprint(b)["images"] == fa["images"]
+    (b / "images" / "000002.png").rename(b / "images" / "000009.png")
+    assert provenance.synthetic_set_fingerprint(b)["images"] != fa["images"]
+
+
+def test_arrays_fingerprint_ignores_the_zip_write_time_but_not_a_value(tmp_path):
+    path = tmp_path / "t.npz"
+    np.savez(path, views=np.arange(12, dtype=np.float32).reshape(3, 4), angles=np.ones(3))
+    later = tmp_path / "later.npz"  # the same members, stamped ten years later
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(later, "w") as dst:
+        for info in src.infolist():
+            stamped = zipfile.ZipInfo(info.filename, date_time=(2036, 1, 1, 0, 0, 0))
+            dst.writestr(stamped, src.read(info.filename))
+    assert later.read_bytes() != path.read_bytes()
+    assert provenance.arrays_fingerprint(later) == provenance.arrays_fingerprint(path)
+    np.savez(later, views=np.arange(12, dtype=np.float64).reshape(3, 4), angles=np.ones(3))
+    assert provenance.arrays_fingerprint(later) != provenance.arrays_fingerprint(path)
+
+
+def test_record_run_appends_and_names_what_changed_since_the_last_run(tmp_path, monkeypatch):
+    from absl import logging
+
+    first = provenance.record_run(tmp_path, data={"images": "x"})
+    assert provenance.read_runs(tmp_path) == [first]
+    warnings = []
+    monkeypatch.setattr(logging, "warning", lambda msg, *args: warnings.append(msg % args))
+    provenance.record_run(tmp_path, data={"images": "x"})
+    assert warnings == []  # the same machine and data: nothing to say
+    env = provenance.environment()
+    env["packages"]["jax"] = "0.0.1"
+    monkeypatch.setattr(provenance, "environment", lambda: env)
+    provenance.record_run(tmp_path, data={"images": "y"})
+    assert len(provenance.read_runs(tmp_path)) == 3
+    assert len(warnings) == 1
+    assert "packages.jax: " in warnings[0] and "-> 0.0.1" in warnings[0]
+    assert "data: changed" in warnings[0]
+
+
+def test_an_unreadable_record_is_refused_by_name_and_left_as_it_was(tmp_path):
+    path = tmp_path / provenance.ENVIRONMENT_FILE
+    path.write_text("[{not json")
+    with pytest.raises(ValueError, match="environment.json is not readable JSON"):
+        provenance.record_run(tmp_path)
+    assert path.read_text() == "[{not json"
+    path.write_text('{"a": 1}')
+    with pytest.raises(ValueError, match="a list of runs"):
+        provenance.read_runs(tmp_path)
