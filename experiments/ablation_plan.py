@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from mvkp_jax import atomic, evaluation, plots
-from mvkp_jax.bootstrap import (format_differences_table, paired_difference,
+from mvkp_jax.bootstrap import (format_differences_table, known_groups, paired_difference,
                                 seeded_curve_difference, seeded_difference, seeded_interval)
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
 
@@ -107,8 +107,8 @@ def apply_overrides(config, overrides: dict):
 
 def shared_instances(predictions: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
     """The (B,) instance ids of the test images every run scored, so that intervals resample
-    objects (``bootstrap``); None when a run's predictions predate them (then images are
-    resampled). Runs whose ids differ were not scored on the same images: an error."""
+    objects (``bootstrap``); None when a run's predictions predate them or no object is
+    known (real photographs), and then images are resampled. Runs whose ids differ were not scored on the same images: an error."""
     ids = [p.get("instance") for p in predictions.values()]
     if any(i is None for i in ids):
         return None
@@ -118,7 +118,7 @@ def shared_instances(predictions: dict[str, dict[str, np.ndarray]]) -> np.ndarra
             raise ValueError(f"{name} was scored on other test images than "
                              f"{next(iter(predictions))} (their instance ids differ), so "
                              "their errors cannot be paired")
-    return first
+    return known_groups(first)  # None for real photographs (instance -1)
 
 
 def resampled(groups: np.ndarray | None, num_images: int) -> str:

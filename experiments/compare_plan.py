@@ -16,17 +16,25 @@ def variant_name(loss: str, supervision: str) -> str:
 
 def paired_ratio_difference(a: dict, b: dict, key: str, count_key: str, seed: int = 0
                             ) -> dict[str, float]:
-    """Ratio of A minus ratio of B (e.g. PCK), bootstrap over the same images, 95% interval."""
+    """Ratio of A minus ratio of B (e.g. PCK), bootstrap over the same images (whole objects
+    where both record the same instance ids), 95% interval."""
     import numpy as np
     from scipy import stats
 
-    ha, ca = np.asarray(a[key], float), np.asarray(a[count_key], float)
-    hb, cb = np.asarray(b[key], float), np.asarray(b[count_key], float)
+    from mvkp_jax.bootstrap import group_sums, known_groups
+
+    same = ("instance" in a and "instance" in b
+            and np.array_equal(np.asarray(a["instance"]), np.asarray(b["instance"])))
+    groups = known_groups(a["instance"]) if same else None
+    ha, ca, hb, cb = group_sums(groups, a[key], a[count_key], b[key], b[count_key])
 
     def diff(ha, ca, hb, cb, axis=-1):
         return (ha.sum(axis) / np.maximum(ca.sum(axis), 1e-12)
                 - hb.sum(axis) / np.maximum(cb.sum(axis), 1e-12))
 
+    if len(ha) < 2:  # one object: no spread to resample
+        return {"difference": float(diff(ha, ca, hb, cb)), "low": float("nan"),
+                "high": float("nan")}
     res = stats.bootstrap((ha, ca, hb, cb), diff, paired=True, vectorized=True, axis=-1,
                           n_resamples=2000, confidence_level=0.95, method="percentile",
                           rng=np.random.default_rng(seed))
@@ -73,8 +81,10 @@ def summarise(root: Path, results: dict[str, dict], per_image: dict[str, dict], 
         lines += ["", "No paired differences: the variants were scored on different test "
                       "images (different data sets)."]
     elif len(names) > 1:
-        lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over the same "
-                       f"{results[ref]['num_images']} test images):"), "",
+        objects = results[ref].get("num_instances")
+        over = "" if objects is None else f"the {objects} objects of "
+        lines += ["", (f"Paired differences from {ref} (95% bootstrap interval over {over}the "
+                       f"same {results[ref]['num_images']} test images):"), "",
                   "| variant minus " + ref + " | " + " | ".join(labels) + " |",
                   "|---" * (len(labels) + 1) + "|"]
         for n in names[1:]:

@@ -52,7 +52,7 @@ def compare_workdir(workdir: str) -> dict[str, dict[str, Any]]:
     for split, plain in scored[False].items():
         flipped = scored[True][split]
         # Views of one object are not independent draws: resample objects where known.
-        instances = plain.get("instance")
+        instances = bootstrap.known_groups(plain.get("instance"))
         diff = bootstrap.paired_difference(flipped["errors"], plain["errors"], groups=instances)
         rows[split] = {
             "n": int(plain["errors"].size),

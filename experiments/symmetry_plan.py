@@ -105,7 +105,8 @@ def rescore_with_errors(workdir: str
         styles = np.array([family.style_of(params[i]) for i in instances])
         errors = pred["error_deg"]
         models = np.array([json.dumps(params[i], sort_keys=True) for i in instances])
-        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models, instances)
+        errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models,
+                                       bootstrap.known_groups(instances))
         out[split] = {
             "n": int(errors.size),
             "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},

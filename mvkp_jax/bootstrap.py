@@ -10,7 +10,8 @@ The ``seeded_*`` functions do the same over several training seeds (a two-level 
 Where several images show one object (a synthetic set renders 8 views of each model), the
 images are not independent draws: pass ``groups`` (an id per image, e.g. the instance id) and
 whole groups are resampled instead (a cluster bootstrap), which widens the interval to what
-another draw of objects would give. Every function here takes them.
+another draw of objects would give. Every function here takes them; a negative id (object not
+known) is a group of its own.
 
 Example:
   >>> d = paired_difference(errors_m3, errors_m1)["med_err"]  # m=3 minus m=1, degrees
@@ -61,15 +62,48 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic, *, paired: bool, level: 
     return float(interval.low), float(interval.high)
 
 
+def known_groups(groups: ArrayLike | None) -> np.ndarray | None:
+    """``groups`` as an array, or None when absent, when no image's group is known (every id
+    negative: real photographs carry instance -1, ``data.real``) or when they form a single
+    group (a cluster bootstrap needs two; the functions here give NaN for one), so that
+    callers resample images instead and say so."""
+    if groups is None:
+        return None
+    g = np.asarray(groups)
+    if np.issubdtype(g.dtype, np.number) and not np.any(g >= 0):
+        return None
+    if _one_group(_group_ids("groups", g, g.size)):
+        return None
+    return g
+
+
 def _group_ids(name: str, groups: ArrayLike | None, size: int) -> np.ndarray | None:
-    """(B,) ids 0..G-1 of each image's group, or None (every image its own group)."""
+    """(B,) ids 0..G-1 of each image's group, or None (every image its own group). A
+    negative id (the object is not known) puts its image in a group of its own."""
     if groups is None:
         return None
     g = np.asarray(groups)
     if g.shape != (size,):
         raise ValueError(f"{name} must give one group id per image: shape ({size},); got "
                          f"{g.shape}")
-    return np.unique(g, return_inverse=True)[1].ravel()
+    ids = np.unique(g, return_inverse=True)[1].ravel()
+    if np.issubdtype(g.dtype, np.number) and np.any(g < 0):
+        alone = g < 0
+        ids = np.where(alone, ids.max() + 1 + np.cumsum(alone), ids)
+        ids = np.unique(ids, return_inverse=True)[1].ravel()
+    return ids
+
+
+def group_sums(groups: ArrayLike | None, *arrays: ArrayLike) -> tuple[np.ndarray, ...]:
+    """Each (B,) array summed within each image's group -> (G,) arrays (a negative id: a
+    group of its own), or the arrays unchanged when ``groups`` is None. A ratio of sums (PCK:
+    hits over counted points) over resampled groups is then the cluster bootstrap of that
+    ratio over images."""
+    values = [np.asarray(a, np.float64) for a in arrays]
+    ids = _group_ids("groups", groups, values[0].shape[0]) if groups is not None else None
+    if ids is None:
+        return tuple(values)
+    return tuple(np.bincount(ids, weights=v, minlength=int(ids.max()) + 1) for v in values)
 
 
 def _group_id_pair(groups_a: ArrayLike | None, groups_b: ArrayLike | None, size_a: int,
@@ -80,6 +114,15 @@ def _group_id_pair(groups_a: ArrayLike | None, groups_b: ArrayLike | None, size_
     if (ids_a is None) != (ids_b is None):
         raise ValueError("give groups_a and groups_b together, or neither")
     return ids_a, ids_b
+
+
+def _one_group(*ids: np.ndarray | None) -> bool:
+    """Whether a grouped image set holds one group (one object): resampling it cannot show
+    any spread, so its interval is undefined (NaN) rather than zero wide."""
+    return any(i is not None and int(i.max()) == 0 for i in ids)
+
+
+_UNDEFINED = (float("nan"), float("nan"))
 
 
 def _resample_weights(ids: np.ndarray, num_resamples: int, rng: np.random.Generator
@@ -126,6 +169,8 @@ def metric_intervals(errors_deg: ArrayLike, *, groups: ArrayLike | None = None,
     for (B,) errors in degrees; ``groups`` (B,): resample these (e.g. instances), not images."""
     err = _errors("errors_deg", errors_deg)
     ids = _group_ids("groups", groups, err.size)
+    if _one_group(ids):
+        return {key: _UNDEFINED for key in STATISTICS}
     if ids is not None:
         weights = _resample_weights(ids, num_resamples, np.random.default_rng(seed))
         return {key: _percentile_interval(draws, level)
@@ -191,7 +236,8 @@ def _grouped_differences(a: np.ndarray, b: np.ndarray, ids_a: np.ndarray, ids_b:
     draws_a, draws_b = _weighted_statistics(a, weights_a), _weighted_statistics(b, weights_b)
     out = {}
     for key, statistic in STATISTICS.items():
-        low, high = _percentile_interval(draws_a[key] - draws_b[key], level)
+        low, high = (_UNDEFINED if _one_group(ids_a, ids_b) else
+                     _percentile_interval(draws_a[key] - draws_b[key], level))
         out[key] = {"difference": float(statistic(a) - statistic(b)), "low": low, "high": high}
     return out
 
@@ -234,7 +280,8 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
                                            threshold_deg)
                         for x, ids in ((a, ids_a), (b, ids_b)))
         with np.errstate(divide="ignore", invalid="ignore"):
-            low, high = _percentile_interval(acc_a / np.where(acc_b > 0, acc_b, np.nan), level)
+            low, high = (_UNDEFINED if _one_group(ids_a, ids_b) else _percentile_interval(
+                acc_a / np.where(acc_b > 0, acc_b, np.nan), level))
         return {"ratio": float(np.mean(a < threshold_deg) / np.mean(b < threshold_deg)),
                 "low": low, "high": high}
 
@@ -311,7 +358,7 @@ def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLi
 
     draws = difference(resampled_accuracies(sa, sb, paired_shifted, ids[0], ids[2]),
                        resampled_accuracies(ba, bb, paired_base, ids[1], ids[3]))
-    low, high = _percentile_interval(draws, level)
+    low, high = _UNDEFINED if _one_group(*ids) else _percentile_interval(draws, level)
     point = difference(np.array([np.mean(sa < threshold_deg), np.mean(sb < threshold_deg)]),
                        np.array([np.mean(ba < threshold_deg), np.mean(bb < threshold_deg)]))
     return {"difference": float(point), "low": low, "high": high}
@@ -353,7 +400,12 @@ def _two_level(value, shape: tuple[int, int], *, groups: ArrayLike | None, level
     set of images (or, with ``groups`` (B,), of whole groups) are resampled; rows (S, 1) and
     cols (1, L) index the (S, B) errors."""
     s_count, n = shape
-    columns = _column_sampler(n, _group_ids("groups", groups, n))
+    ids = _group_ids("groups", groups, n)
+    if _one_group(ids):  # value's shape, all NaN
+        undefined = np.full(np.shape(value(np.zeros((1, 1), int), np.zeros((1, 1), int))),
+                            np.nan)
+        return undefined, undefined
+    columns = _column_sampler(n, ids)
     rng = np.random.default_rng(seed)
     draws = np.array([value(rng.integers(0, s_count, s_count)[:, None], columns(rng))
                       for _ in range(num_resamples)])

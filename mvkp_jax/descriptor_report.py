@@ -4,7 +4,8 @@ Three measurements, each on the test split (instances never seen in training):
 
 - **PCK** at 4, 8 and 16 px: every visible skeleton point of a test image is matched to its
   nearest descriptor in a random template render (the stage-1 pairs); a hit lies within the
-  threshold of the true point. 95% bootstrap intervals resample test images.
+  threshold of the true point. 95% bootstrap intervals resample the test objects where
+  the split records them (8 views of one chair are not independent draws), else images.
 - **Keypoint identity**: for each sparse keypoint k of each of the m fixed template views
   (where it is visible), the peak of its correspondence map over a test image (where it is
   visible) is nearer the image's keypoint k than any other visible keypoint. This is what
@@ -45,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from mvkp_jax import atomic, correspondence, geometry
+from mvkp_jax import atomic, bootstrap, correspondence, geometry
 from mvkp_jax import workdir as wd
 from mvkp_jax.batching import map_batches
 from mvkp_jax.keypoints import get_schema
@@ -80,9 +81,11 @@ def nearest_match_errors(desc1: np.ndarray, desc2: np.ndarray, points1: np.ndarr
     return np.asarray(jnp.linalg.norm(pixel - jnp.asarray(points2), axis=-1))
 
 
-def _ratio_interval(hits: np.ndarray, counts: np.ndarray, seed: int, level: float = 0.95
-                    ) -> tuple[float, float]:
-    """Percentile-bootstrap interval of sum(hits) / sum(counts), resampling images."""
+def _ratio_interval(hits: np.ndarray, counts: np.ndarray, seed: int, level: float = 0.95,
+                    groups: np.ndarray | None = None) -> tuple[float, float]:
+    """Percentile-bootstrap interval of sum(hits) / sum(counts), resampling images, or
+    whole objects where ``groups`` (B,) names each image's (``bootstrap.group_sums``)."""
+    hits, counts = bootstrap.group_sums(groups, hits, counts)
     keep = counts > 0
     hits, counts = hits[keep].astype(np.float64), counts[keep].astype(np.float64)
     if len(hits) < 2:
@@ -202,6 +205,14 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     per_image: dict[str, np.ndarray] = {"pck_count": counts}
     metrics: dict[str, Any] = {"num_images": int(n_img), "num_points": int(counts.sum()),
                                "azimuth_gap_edges": list(AZIMUTH_GAP_EDGES)}
+    # Views of one object are not independent draws: intervals resample objects where known.
+    groups = None
+    if "instance" in test:
+        per_image["instance"] = np.asarray(test["instance"][:n_img])
+        groups = bootstrap.known_groups(per_image["instance"])
+    metrics["intervals_resample"] = "images" if groups is None else "instances"
+    if groups is not None:
+        metrics["num_instances"] = int(np.unique(groups).size)
     query_azimuth = np.asarray(test["angles"][:n_img, 0], np.float64)
     pair_bins = np.broadcast_to(gap_bins(geometry.azimuth_gap(
         query_azimuth, np.asarray(pool["angles"][t_idx, 0])))[:, None], valid.shape)
@@ -210,7 +221,7 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     for t in thresholds:
         hits = ((errors < t) & valid).sum(-1)
         per_image[f"pck_{t:g}_hits"] = hits
-        lo, hi = _ratio_interval(hits, counts, seed)
+        lo, hi = _ratio_interval(hits, counts, seed, groups=groups)
         metrics[f"pck_{t:g}"] = {"value": float(hits.sum() / max(counts.sum(), 1)),
                                  "low": lo, "high": hi}
         metrics["pck_by_pair_gap"][f"{t:g}"] = _binned_ratio(errors < t, valid, pair_bins,
@@ -246,7 +257,7 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     hit, counted = identity_hits(dist, query_vis, np.asarray(views["keypoint_visible"], bool))
     id_hits, id_counts = hit.sum((1, 2)), counted.sum((1, 2))
     per_image.update(identity_hits=id_hits, identity_count=id_counts)
-    lo, hi = _ratio_interval(id_hits, id_counts, seed)
+    lo, hi = _ratio_interval(id_hits, id_counts, seed, groups=groups)
     per_keypoint = hit.sum((0, 1)) / np.maximum(counted.sum((0, 1)), 1)
     metrics["keypoint_identity"] = {
         "value": float(id_hits.sum() / max(id_counts.sum(), 1)), "low": lo, "high": hi,
@@ -258,7 +269,7 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     near_hits = (hit & nearest_view).sum((1, 2))
     near_counts = (counted & nearest_view).sum((1, 2))
     per_image.update(identity_nearest_hits=near_hits, identity_nearest_count=near_counts)
-    lo, hi = _ratio_interval(near_hits, near_counts, seed)
+    lo, hi = _ratio_interval(near_hits, near_counts, seed, groups=groups)
     metrics["keypoint_identity_nearest_view"] = {
         "value": float(near_hits.sum() / max(near_counts.sum(), 1)), "low": lo, "high": hi}
     view_bins = np.broadcast_to(gap_bins(view_gap)[:, :, None], hit.shape)
@@ -269,7 +280,7 @@ def evaluate_descriptors(encode: Callable[[jax.Array], jax.Array], test: Mapping
     part_hit = (part[nearest] == part[None, None, :]) & counted
     part_hits = part_hit.sum((1, 2))
     per_image["part_hits"] = part_hits
-    lo, hi = _ratio_interval(part_hits, id_counts, seed)
+    lo, hi = _ratio_interval(part_hits, id_counts, seed, groups=groups)
     metrics["part_identity"] = {"value": float(part_hits.sum() / max(id_counts.sum(), 1)),
                                 "low": lo, "high": hi}
     confusion = np.zeros((n, n), np.int64)
@@ -288,11 +299,14 @@ SPLIT_STATISTICS["keypoint_identity"] = ("identity_hits", "identity_count")
 
 
 def _pooled_ratio_of_splits(hits_a: np.ndarray, counts_a: np.ndarray, hits_b: np.ndarray,
-                            counts_b: np.ndarray, seed: int, level: float = 0.95
-                            ) -> dict[str, float]:
+                            counts_b: np.ndarray, seed: int, level: float = 0.95,
+                            groups_a: np.ndarray | None = None,
+                            groups_b: np.ndarray | None = None) -> dict[str, float]:
     """(sum(hits_a) / sum(counts_a)) / (sum(hits_b) / sum(counts_b)) over images (B_a,) and
     (B_b,) of two independent image sets, with a percentile-bootstrap interval that
-    resamples each set's images on its own."""
+    resamples each set's images (or, given its groups, whole objects) on its own."""
+    hits_a, counts_a = bootstrap.group_sums(groups_a, hits_a, counts_a)
+    hits_b, counts_b = bootstrap.group_sums(groups_b, hits_b, counts_b)
     def pooled(h, c, idx):
         return h[idx].sum(-1) / np.maximum(c[idx].sum(-1), 1e-12)
 
@@ -322,7 +336,9 @@ def split_summary(metrics: Mapping[str, Any], per_image: Mapping[str, np.ndarray
         out[name] = {k: metrics[name][k] for k in ("value", "low", "high")}
         out[f"{name}_ratio"] = _pooled_ratio_of_splits(
             np.asarray(per_image[hits]), np.asarray(per_image[counts]),
-            np.asarray(base_per_image[hits]), np.asarray(base_per_image[counts]), seed)
+            np.asarray(base_per_image[hits]), np.asarray(base_per_image[counts]), seed,
+            groups_a=bootstrap.known_groups(per_image.get("instance")),
+            groups_b=bootstrap.known_groups(base_per_image.get("instance")))
     return out
 
 
@@ -331,7 +347,8 @@ def _format_by_split(metrics: Mapping[str, Any]) -> list[str]:
     if not by_split:
         return []
     lines = ["", "By test split: each statistic, and its ratio to the in-family test split "
-             "(95% intervals resample each split's images):", "",
+             "(95% intervals resample each split's objects where it records them, else its "
+             "images):", "",
              "| split | images | " + " | ".join(SPLIT_STATISTICS) + " | "
              + " | ".join(f"{k} ratio" for k in SPLIT_STATISTICS) + " |",
              "|---|---:|" + "---:|" * (2 * len(SPLIT_STATISTICS))]
@@ -350,9 +367,11 @@ def _format_by_split(metrics: Mapping[str, Any]) -> list[str]:
 
 
 def format_markdown(metrics: Mapping[str, Any], title: str = "Descriptor report") -> str:
+    over = ("images" if "num_instances" not in metrics else
+            f"the {metrics['num_instances']} objects of the images")
     summary = (f"{metrics['num_images']} held-out test images, {metrics['num_points']} skeleton "
                f"points; {metrics['num_views']} template views. 95% bootstrap intervals over "
-               "images.")
+               f"{over}.")
     lines = [f"# {title}", "", summary, "", "| metric | value | 95% interval |", "|---|---:|---|"]
     for key, value in metrics.items():
         if isinstance(value, dict) and "value" in value:

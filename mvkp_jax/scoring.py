@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mvkp_jax.batching import map_batches
-from mvkp_jax.bootstrap import metric_intervals
+from mvkp_jax.bootstrap import known_groups, metric_intervals
 from mvkp_jax.correspondence import grid_to_keypoints, keypoints_to_grid
 from mvkp_jax.decoding import decode_angles
 from mvkp_jax.geometry import PoseBins
@@ -93,14 +93,17 @@ def evaluate(predict_fn: PredictFn, arrays: Mapping[str, np.ndarray], *,
     predictions = {"predicted": pred, "true": np.asarray(arrays["angles"]), "error_deg": errors}
     if "instance" in arrays:
         predictions["instance"] = np.asarray(arrays["instance"])
-        metrics["n_instances"] = int(np.unique(predictions["instance"]).size)
+        if known_groups(predictions["instance"]) is not None:
+            metrics["n_instances"] = int(np.unique(predictions["instance"]).size)
     if intervals and errors.size > 1:
         metrics.update(_intervals(errors, predictions.get("instance")))
     return {**predictions, **out}, metrics
 
 
 def _intervals(errors: np.ndarray, instances: np.ndarray | None) -> dict:
-    """``ci95`` (the metric_intervals) and ``ci95_resampled`` ("instances" or "images")."""
+    """``ci95`` (the metric_intervals) and ``ci95_resampled`` ("instances" or "images"; real
+    photographs, instance -1, resample images)."""
+    instances = known_groups(instances)
     ci = metric_intervals(errors, groups=instances)
     return {"ci95": {key: list(v) for key, v in ci.items()},
             "ci95_resampled": "images" if instances is None else "instances"}

@@ -346,3 +346,35 @@ def test_seeded_groups_of_unequal_size_draw_whole_groups():
         for g in range(3):  # every drawn copy of a group brings each of its images once
             per_image = np.bincount(cols.ravel(), minlength=ids.size)[ids == g]
             assert np.all(per_image == per_image[0])
+
+
+def test_negative_group_ids_are_groups_of_one_and_known_groups_drops_all_unknown():
+    from mvkp_jax.bootstrap import _group_ids, known_groups
+    ids = _group_ids("groups", np.array([7, -1, 7, 3, -1, 3]), 6)
+    assert ids[0] == ids[2] and ids[3] == ids[5]           # the known objects stay together
+    assert len({ids[1], ids[4], ids[0], ids[3]}) == 4       # each unknown image alone
+    assert sorted(set(ids.tolist())) == [0, 1, 2, 3]
+    assert known_groups(np.full(5, -1)) is None and known_groups(None) is None
+    assert known_groups(np.full(5, 3)) is None  # one object: resample images instead
+    np.testing.assert_array_equal(known_groups([-1, 2]), [-1, 2])
+    assert known_groups(np.array(["a", "b"])) is not None  # string ids are all known
+
+
+def test_one_object_has_no_interval_rather_than_a_zero_wide_one():
+    from mvkp_jax.bootstrap import (accuracy_ratio, paired_ratio_difference,
+                                    seeded_curve_difference, seeded_difference)
+    e = np.array([5.0, 50.0, 10.0, 90.0])
+    one = np.zeros(4, int)
+    assert all(np.isnan(v).all() for v in metric_intervals(e, groups=one).values())
+    d = paired_difference(e, e + 25.0, groups=one)["acc_pi_6"]  # 0.5 of A's below pi/6
+    assert d["difference"] == pytest.approx(0.5) and np.isnan(d["low"])
+    r = accuracy_ratio(e, e, groups_a=one, groups_b=np.arange(4))
+    assert r["ratio"] == 1.0 and np.isnan(r["high"])
+    rd = paired_ratio_difference(e, e, e, e, groups=(one, one, one, one))
+    assert rd["difference"] == 0.0 and np.isnan(rd["low"])
+    s = seeded_difference(np.stack([e, e]), np.stack([e, e + 1]), groups=one)["med_err"]
+    assert np.isnan(s["low"]) and s["difference"] == pytest.approx(-0.5)  # seeds: 0, -1
+    c = seeded_curve_difference(np.stack([e, e]), np.stack([e, e]), [10.0, 60.0], groups=one)
+    assert np.isnan(c["low"]).all() and len(c["low"]) == 2
+    # Two objects are enough for an interval.
+    assert not np.isnan(metric_intervals(e, groups=[0, 0, 1, 1])["acc_pi_6"][0])

@@ -157,3 +157,71 @@ def test_split_summary_ratios_and_markdown():
     row = next(line for line in markdown.splitlines() if line.startswith("| test_ood |"))
     assert f"{part_identity:.3f}" in row
     assert "By test split" in markdown
+
+
+def test_group_sums_by_hand():
+    from mvkp_jax.bootstrap import group_sums
+    hits, counts = group_sums(np.array([5, -1, 5, 2]), [1, 2, 3, 4], [10, 20, 30, 40])
+    # groups in id order: 2 -> image 3; 5 -> images 0 and 2; the unknown image alone.
+    np.testing.assert_array_equal(hits, [4, 4, 2])
+    np.testing.assert_array_equal(counts, [40, 40, 20])
+    same = group_sums(None, [1, 2], [3, 4])
+    np.testing.assert_array_equal(same[0], [1, 2])
+
+
+def test_grouped_pck_intervals_of_copied_views_are_the_one_copy_intervals():
+    """Eight identical views of each object, resampled by object: the group sums are eight
+    times each image's hits and counts, so every ratio (and the interval) is the one-copy
+    image bootstrap's; resampling the 8 x 30 views as images is far narrower."""
+    rng = np.random.default_rng(2)
+    hits, counts = rng.integers(0, 6, 30), rng.integers(6, 12, 30)
+    copies = np.repeat(np.arange(30), 8)
+    grouped = descriptor_report._ratio_interval(hits[copies], counts[copies], seed=0,
+                                                groups=copies)
+    assert grouped == pytest.approx(descriptor_report._ratio_interval(hits, counts, seed=0))
+    narrow = descriptor_report._ratio_interval(hits[copies], counts[copies], seed=0)
+    assert narrow[1] - narrow[0] < 0.6 * (grouped[1] - grouped[0])
+    b_hits, b_counts = rng.integers(3, 9, 20), np.full(20, 10)
+    b_copies = np.repeat(np.arange(20), 8)
+    ratio = descriptor_report._pooled_ratio_of_splits(
+        hits[copies], counts[copies], b_hits[b_copies], b_counts[b_copies], seed=0,
+        groups_a=copies, groups_b=b_copies)
+    one = descriptor_report._pooled_ratio_of_splits(hits, counts, b_hits, b_counts, seed=0)
+    assert (ratio["low"], ratio["high"]) == pytest.approx((one["low"], one["high"]))
+
+
+def test_evaluate_descriptors_resamples_the_objects_a_split_records():
+    schema = get_schema("chair")
+    labels = np.arange(schema.num_keypoints) + 1
+    rng = np.random.default_rng(3)
+    test = {**_scene(rng, 12, labels, rng.uniform(0, 360, 12)),
+            "instance": np.repeat(np.arange(4), 3)}
+    views = _scene(rng, 3, labels, [0.0, 120.0, 240.0])
+    pool = _scene(rng, 4, labels, [0.0, 90.0, 180.0, 270.0])
+    metrics, per_image = descriptor_report.evaluate_descriptors(
+        jax.jit(_label_encoder(int(labels.max()))), test, pool, views, category="chair",
+        stride=STRIDE, temperature=0.05)
+    assert metrics["intervals_resample"] == "instances" and metrics["num_instances"] == 4
+    np.testing.assert_array_equal(per_image["instance"], test["instance"])
+    assert "intervals over the 4 objects of the images" in descriptor_report.format_markdown(
+        metrics)
+    real = {**test, "instance": np.full(12, -1)}  # photographs: objects not known
+    metrics, _ = descriptor_report.evaluate_descriptors(
+        jax.jit(_label_encoder(int(labels.max()))), real, pool, views, category="chair",
+        stride=STRIDE, temperature=0.05)
+    assert metrics["intervals_resample"] == "images" and "num_instances" not in metrics
+
+
+def test_paired_pck_difference_of_stage_1_variants_resamples_shared_objects():
+    from experiments.compare_plan import paired_ratio_difference
+    rng = np.random.default_rng(4)
+    a = {"hits": rng.integers(0, 6, 25), "count": np.full(25, 8)}
+    b = {"hits": rng.integers(0, 6, 25), "count": np.full(25, 8)}
+    copies = np.repeat(np.arange(25), 8)
+    a8 = {k: v[copies] for k, v in a.items()} | {"instance": copies}
+    b8 = {k: v[copies] for k, v in b.items()} | {"instance": copies}
+    one = paired_ratio_difference(a, b, "hits", "count")
+    grouped = paired_ratio_difference(a8, b8, "hits", "count")
+    assert (grouped["low"], grouped["high"]) == pytest.approx((one["low"], one["high"]))
+    other = paired_ratio_difference(a8, {**b8, "instance": copies[::-1]}, "hits", "count")
+    assert other["high"] - other["low"] < 0.6 * (one["high"] - one["low"])  # images

@@ -158,7 +158,7 @@ def test_selective_gain_by_hand():
 
 def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
     from experiments.flip_plan import compare_workdir
-    from mvkp_jax.bootstrap import paired_difference
+    from mvkp_jax.bootstrap import known_groups, paired_difference
     from mvkp_jax.metrics import pose_errors_deg
 
     workdir = workdirs["method"]
@@ -179,9 +179,12 @@ def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
     assert d["difference"] == pytest.approx(np.mean(saved["error_deg"] < 30.0)
                                             - np.mean(plain < 30.0))
     assert d["low"] <= d["difference"] <= d["high"]
-    # Views of one chair are resampled together, as the reports' intervals are.
-    assert rows["test"]["n_instances"] == np.unique(saved["instance"]).size
-    grouped = paired_difference(saved["error_deg"], plain, groups=saved["instance"])
+    # Views of one chair are resampled together, as the reports' intervals are (the smoke
+    # set's single test chair cannot be resampled: its images are).
+    groups = known_groups(saved["instance"])
+    assert rows["test"]["n_instances"] == (None if groups is None
+                                           else np.unique(groups).size)
+    grouped = paired_difference(saved["error_deg"], plain, groups=groups)
     assert (d["low"], d["high"]) == pytest.approx((grouped["acc_pi_6"]["low"],
                                                    grouped["acc_pi_6"]["high"]))
 

@@ -94,3 +94,28 @@ def test_evaluate_resamples_the_objects_when_the_split_knows_them():
     by_image = metric_intervals(predictions["error_deg"])["acc_pi_6"]
     low, high = metrics["ci95"]["acc_pi_6"]
     assert high - low > 2.0 * (by_image[1] - by_image[0])  # ~sqrt(8) wider
+
+
+def test_real_photographs_without_object_ids_resample_images_not_one_group():
+    """Real data sets carry instance -1 on every image: one 'group' of all images would
+    make every resample the whole set and the interval zero wide."""
+    from mvkp_jax.bootstrap import metric_intervals
+    rng = np.random.default_rng(1)
+    true = np.zeros((200, 3))
+    true[:, 0] = rng.uniform(0.0, 360.0, 200)
+    noise = rng.choice([3.0, 100.0], 200)
+    arrays = {"image": np.zeros((200, 2, 2, 3), np.float32), "angles": true,
+              "instance": np.full(200, -1, np.int32)}
+
+    def predict_fn(images):
+        return {"angles": true + noise[:, None] * [1.0, 0.0, 0.0]}
+
+    predictions, metrics = scoring.evaluate(predict_fn, arrays, intervals=True)
+    assert metrics["ci95_resampled"] == "images" and "n_instances" not in metrics
+    expected = metric_intervals(predictions["error_deg"])["acc_pi_6"]
+    assert metrics["ci95"]["acc_pi_6"] == pytest.approx(list(expected))
+    assert expected[1] - expected[0] > 0.08  # about 2 x 1.96 x sqrt(0.25 / 200) = 0.14
+    # Passed as groups directly, unknown objects are groups of one: an image bootstrap.
+    alone = metric_intervals(predictions["error_deg"], groups=arrays["instance"],
+                             num_resamples=4000)["acc_pi_6"]
+    assert alone[1] - alone[0] == pytest.approx(expected[1] - expected[0], rel=0.2)
