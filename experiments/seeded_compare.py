@@ -1,0 +1,47 @@
+r"""Compare two settings trained with several seeds on every test split they share.
+
+  python -m experiments.seeded_compare --reference=runs/control_s0,runs/control_s1 \
+      --variant=runs/warmup_s0,runs/warmup_s1 --output=runs/warmup_vs_control.md
+
+Run s of ``--variant`` is paired with run s of ``--reference`` (e.g. the two share stage 1),
+and all runs must have scored the same images (one ``data.root``). Per split (``test`` and,
+where scored, ``test_ood`` and ``test_appearance``): each setting's mean Acc_pi/6 over seeds
+and the mean paired difference, with a two-level 95% bootstrap interval over seeds and the
+objects shown (``experiments.seeded_plan``). Reads the saved predictions only; writes
+``--output`` and its ``.json`` twin atomically (existing files only with ``--overwrite``).
+"""
+
+from __future__ import annotations
+
+from absl import app, flags
+
+from experiments import cli
+from experiments.seeded_plan import compare, format_table
+
+_REFERENCE = flags.DEFINE_list("reference", None, "Evaluated workdirs of the reference "
+                               "setting, one per seed.", required=True)
+_VARIANT = flags.DEFINE_list("variant", None, "Evaluated workdirs of the variant, in the "
+                             "reference's seed order.", required=True)
+_OUTPUT = flags.DEFINE_string("output", "seeded_compare.md", "Markdown table to write (and "
+                              ".json).")
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace existing output files.")
+flags.adopt_module_key_flags(cli)  # --verbose in --help
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    outputs = cli.table_outputs(_OUTPUT.value, _OVERWRITE.value)
+    cli.existing_workdirs([*_REFERENCE.value, *_VARIANT.value])
+    try:
+        results = compare(_REFERENCE.value, _VARIANT.value)
+    except ValueError as err:
+        raise app.UsageError(str(err)) from err
+    cli.write_table(outputs, {"reference": _REFERENCE.value, "variant": _VARIANT.value,
+                              "splits": results},
+                    "Seeded comparison: variant minus reference",
+                    format_table(results, _REFERENCE.value, _VARIANT.value))
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,95 @@
+"""Two settings, each trained with several seeds, compared on every test split they share
+(``experiments.seeded_compare``). Flag-free, so tests import it.
+
+Run s of the variant is paired with run s of the reference (e.g. the two share run s's stage
+1), and every run must have scored the same images of a split. Each split gets the mean over
+seeds of each setting's metrics and of the paired difference, with a two-level bootstrap
+interval (``bootstrap.seeded_difference``): seeds, and independently the objects shown
+(the images where the objects are not known).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from mvkp_jax import bootstrap
+from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
+from mvkp_jax.workdir import load_predictions, predictions_path
+
+TEST_SPLITS = ("test", *EXTRA_SPLITS)
+
+
+def split_errors(workdirs: Sequence[str], split: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(S, B) errors of the runs on ``split`` and the (B,) object ids to resample (None:
+    images). Raises ValueError when the runs scored different images."""
+    predictions = [load_predictions(w, split) for w in workdirs]
+    first = predictions[0]
+    # Predictions written before session 17 hold no instance ids; those that do must agree.
+    instances = [p["instance"] for p in predictions if "instance" in p]
+    for w, p in zip(workdirs[1:], predictions[1:]):
+        same = (p["true"].shape == first["true"].shape
+                and np.allclose(p["true"], first["true"], atol=1e-4)
+                and ("instance" not in p or np.array_equal(p["instance"], instances[0])))
+        if not same:
+            raise ValueError(f"{w} scored other {split} images than {workdirs[0]}: the runs "
+                             "must share one data set (data.root)")
+    return (np.stack([p["error_deg"] for p in predictions]),
+            bootstrap.known_groups(instances[0]) if instances else None)
+
+
+def shared_splits(workdirs: Sequence[str]) -> list[str]:
+    """The test splits every workdir has scored, in ``TEST_SPLITS`` order."""
+    return [s for s in TEST_SPLITS if all(predictions_path(w, s).exists() for w in workdirs)]
+
+
+def compare(reference: Sequence[str], variant: Sequence[str], *, num_resamples: int = 2000
+            ) -> dict[str, dict[str, Any]]:
+    """{split: {"n", "n_objects" (None: images resampled), "reference", "variant"
+    (``bootstrap.seeded_interval``), "difference" (variant minus reference,
+    ``bootstrap.seeded_difference``)}} for every split all runs scored."""
+    if len(reference) != len(variant) or not reference:
+        raise ValueError(f"give one reference run per variant run (paired by seed); got "
+                         f"{len(reference)} and {len(variant)}")
+    splits = shared_splits([*reference, *variant])
+    if not splits:
+        raise ValueError("no test split was scored by every run: evaluate them first")
+    out = {}
+    for split in splits:
+        errors, groups = split_errors([*reference, *variant], split)
+        ref, var = errors[:len(reference)], errors[len(reference):]
+        out[split] = {
+            "n": int(errors.shape[1]),
+            "n_objects": None if groups is None else int(np.unique(groups).size),
+            "reference": bootstrap.seeded_interval(ref, groups=groups,
+                                                   num_resamples=num_resamples),
+            "variant": bootstrap.seeded_interval(var, groups=groups,
+                                                 num_resamples=num_resamples),
+            "difference": bootstrap.seeded_difference(var, ref, groups=groups,
+                                                      num_resamples=num_resamples)}
+    return out
+
+
+def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
+                 variant: Sequence[str]) -> str:
+    """Markdown: per split, both settings' Acc_pi/6 and MedErr and their paired difference."""
+    seeds = len(reference)
+    lines = [f"Reference: {', '.join(Path(w).name for w in reference)}; variant: "
+             f"{', '.join(Path(w).name for w in variant)} (run s of each paired, {seeds} "
+             "seeds). Means over seeds, 95% two-level bootstrap intervals (seeds, and the "
+             "objects shown: images where not known); per seed: each seed's own difference.",
+             "", "| split | n (objects) | Acc_pi/6 reference | Acc_pi/6 variant | "
+             "variant minus reference | per seed | MedErr variant minus reference |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for split, r in results.items():
+        a, m = r["difference"]["acc_pi_6"], r["difference"]["med_err"]
+        objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
+        lines.append(
+            f"| {split} | {r['n']}{objects} | {r['reference']['acc_pi_6']['value']:.3f} | "
+            f"{r['variant']['acc_pi_6']['value']:.3f} | {a['difference']:+.3f} "
+            f"[{a['low']:+.3f}, {a['high']:+.3f}] | "
+            + ", ".join(f"{v:+.3f}" for v in a["per_seed"])
+            + f" | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,83 @@
+"""Two settings over several seeds on every shared test split (experiments.seeded_compare)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import seeded_plan
+from experiments.configs import smoke
+from mvkp_jax import bootstrap
+from mvkp_jax import workdir as wd
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(path: Path, errors: dict, true: dict, instance: dict | None) -> str:
+    path.mkdir(parents=True)
+    wd.save_config(smoke.get_config(), path)
+    for split, err in errors.items():
+        extra = {} if instance is None else {"instance": instance[split]}
+        wd.save_predictions(path, split, predicted=true[split], true=true[split],
+                            error_deg=err, confidence=np.ones(err.size), **extra)
+    return str(path)
+
+
+@pytest.fixture
+def runs(tmp_path):
+    rng = np.random.default_rng(0)
+    sizes = {"test": 96, "test_ood": 64}
+    true = {s: rng.uniform(0, 360, (n, 3)) for s, n in sizes.items()}
+    instance = {s: np.repeat(np.arange(n // 8), 8) for s, n in sizes.items()}
+    base = {s: rng.uniform(0, 90, (2, n)) for s, n in sizes.items()}
+    reference = [_run(tmp_path / f"ref{s}", {k: v[s] for k, v in base.items()}, true,
+                      instance if s else None) for s in range(2)]  # seed 0: no ids (old)
+    variant = [_run(tmp_path / f"var{s}", {k: 0.7 * v[s] for k, v in base.items()}, true,
+                    instance) for s in range(2)]
+    return reference, variant, base, instance, true
+
+
+def test_every_shared_split_gets_the_grouped_two_level_difference(runs):
+    reference, variant, base, instance, _ = runs
+    results = seeded_plan.compare(reference, variant, num_resamples=300)
+    assert list(results) == ["test", "test_ood"]
+    for split, r in results.items():
+        want = bootstrap.seeded_difference(0.7 * base[split], base[split],
+                                           groups=instance[split], num_resamples=300)
+        got = r["difference"]["acc_pi_6"]
+        assert got["difference"] == pytest.approx(want["acc_pi_6"]["difference"])
+        assert (got["low"], got["high"]) == pytest.approx((want["acc_pi_6"]["low"],
+                                                           want["acc_pi_6"]["high"]))
+        assert r["n_objects"] == instance[split].size // 8
+        assert r["variant"]["med_err"]["value"] == pytest.approx(
+            np.median(0.7 * base[split], axis=1).mean())
+    table = seeded_plan.format_table(results, reference, variant)
+    assert "| test_ood | 64 (8) |" in table and "2 seeds" in table
+
+
+def test_runs_on_other_images_or_unpaired_seeds_are_refused(runs, tmp_path):
+    reference, variant, base, instance, true = runs
+    shuffled = {s: v[::-1] for s, v in instance.items()}
+    other = _run(tmp_path / "other", {k: v[0] for k, v in base.items()}, true, shuffled)
+    with pytest.raises(ValueError, match="scored other test images"):
+        seeded_plan.compare(reference, [variant[0], other])
+    with pytest.raises(ValueError, match="one reference run per variant run"):
+        seeded_plan.compare(reference, variant[:1])
+
+
+def test_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
+    reference, variant, *_ = runs
+    out = tmp_path / "cmp.md"
+    cmd = [sys.executable, "-m", "experiments.seeded_compare",
+           f"--reference={','.join(reference)}", f"--variant={','.join(variant)}",
+           f"--output={out}"]
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert set(saved["splits"]) == {"test", "test_ood"}
+    assert "variant minus reference" in out.read_text()
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
