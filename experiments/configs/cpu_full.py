@@ -1,5 +1,10 @@
 """The best model this 2-core machine trains in about two hours.
 
+Session 18: stage 2 ramps its learning rate up over the first 500 steps (RESULTS.md, "The
+stage-2 warmup, second seed"; 2 seeds, paired on 75 chairs per split): in-family Acc_pi/6
+0.718 against 0.680 without, +0.038 [+0.012, +0.072]; held-out appearance +0.063 [+0.018,
++0.110]; held-out styles +0.009 [-0.027, +0.050], not helped.
+
 Session 13, today's defaults (the training and test-time flips; RESULTS.md, "cpu_full",
 session 13; one seed): about 64 min; held-out test Acc_pi/6 0.717 [0.682, 0.752], MedErr 13.25
 (n = 600); held-out styles 0.411 (0.574 of in-family; 0.718 up to each model's symmetry, as
@@ -29,6 +34,7 @@ def get_config(arg=None):
     c.model.encoder.width = 0.25
     c.descriptor.steps = 2500
     c.pose.steps = 5000
+    c.pose.schedule_kwargs.warmup = 500  # leaves the label-prior plateau sooner (RESULTS.md)
     c.pose.eval_every = 1000
     c.checkpoint.every = 500
     return default.finish(c, arg)
