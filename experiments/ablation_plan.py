@@ -108,7 +108,8 @@ def apply_overrides(config, overrides: dict):
 def shared_instances(predictions: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
     """The (B,) instance ids of the test images every run scored, so that intervals resample
     objects (``bootstrap``); None when a run's predictions predate them or no object is
-    known (real photographs), and then images are resampled. Runs whose ids differ were not scored on the same images: an error."""
+    known (real photographs), and then images are resampled. Runs whose ids differ were not
+    scored on the same images: an error."""
     ids = [p.get("instance") for p in predictions.values()]
     if any(i is None for i in ids):
         return None
