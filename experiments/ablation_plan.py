@@ -6,9 +6,10 @@ from pathlib import Path
 import numpy as np
 
 from mvkp_jax import atomic, evaluation, plots
-from mvkp_jax.bootstrap import (format_differences_table, known_groups, paired_difference,
+from mvkp_jax.bootstrap import (format_differences_table, paired_difference,
                                 seeded_curve_difference, seeded_difference, seeded_interval)
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
+from mvkp_jax.scoring import paired_groups
 
 ABLATIONS = ("views", "query_branch", "regime", "baseline", "labels", "flip")
 
@@ -105,28 +106,12 @@ def apply_overrides(config, overrides: dict):
     return config
 
 
-def shared_instances(predictions: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
-    """The (B,) instance ids of the test images every run scored, so that intervals resample
-    objects (``bootstrap``); None when a run's predictions predate them or no object is
-    known (real photographs), and then images are resampled. Runs whose ids differ were not
-    scored on the same images: an error."""
-    ids = [p.get("instance") for p in predictions.values()]
-    if any(i is None for i in ids):
-        return None
-    first = np.asarray(ids[0])
-    for name, i in zip(predictions, ids):
-        if not np.array_equal(np.asarray(i), first):
-            raise ValueError(f"{name} was scored on other test images than "
-                             f"{next(iter(predictions))} (their instance ids differ), so "
-                             "their errors cannot be paired")
-    return known_groups(first)  # None for real photographs (instance -1)
-
-
 def resampled(groups: np.ndarray | None, num_images: int) -> str:
-    """What an interval resampled, for a table's caption."""
+    """What an interval resampled, for a table's caption: "the 40 objects of the 320 test
+    images", or "the 320 test images" where ``groups`` is None."""
     if groups is None:
-        return f"resampling the {num_images} test images"
-    return f"resampling the {np.unique(groups).size} objects of the {num_images} test images"
+        return f"the {num_images} test images"
+    return f"the {np.unique(groups).size} objects of the {num_images} test images"
 
 
 def write_summary(root: Path, ablation: str, config, results: dict, workdirs: dict) -> str:
@@ -139,14 +124,14 @@ def write_summary(root: Path, ablation: str, config, results: dict, workdirs: di
     names = list(results)
     predictions = {n: evaluation.load_predictions(workdirs[n]) for n in names}
     errors = {n: p["error_deg"] for n, p in predictions.items()}
-    groups = shared_instances(predictions)
+    groups = paired_groups(predictions)
     differences = {a if b == names[0] else f"{a} minus {b}":
                    paired_difference(errors[a], errors[b], groups=groups)
                    for a, b in comparisons(ablation, names)}
     table = format_metrics_table(results)
     if differences:
         table += (f"\n\nPaired differences, 95% bootstrap intervals "
-                  f"{resampled(groups, errors[names[0]].size)}:\n\n"
+                  f"resampling {resampled(groups, errors[names[0]].size)}:\n\n"
                   + format_differences_table(names[0], differences))
     atomic.write_text(root / "table.md", f"# Ablation: {ablation} ({config.category}, "
                                          f"config {config.name})\n\n{table}\n")
@@ -187,7 +172,7 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     names = list(workdirs)
     predictions = {f"{n} ({w})": evaluation.load_predictions(w) for n in names
                    for w in workdirs[n]}
-    groups = shared_instances(predictions)
+    groups = paired_groups(predictions)
     errors = {n: np.stack([predictions[f"{n} ({w})"]["error_deg"] for w in workdirs[n]])
               for n in names}
     per_variant = {n: seeded_interval(errors[n], groups=groups) for n in names}
@@ -201,7 +186,7 @@ def write_seeded_summary(root: Path, ablation: str, config, workdirs: dict[str, 
     lines = [f"# Ablation: {ablation} ({config.category}, config {config.name}, "
              f"seeds {seeds}, {num_images} test images)", "",
              "Mean over seeds [95% two-level bootstrap interval: resampling the seeds and, "
-             f"independently, {resampled(groups, num_images).removeprefix('resampling ')}] "
+             f"independently, {resampled(groups, num_images)}] "
              "(seed-to-seed standard deviation):", "",
              "| variant | MedErr (deg) | Acc_pi/6 | Acc_pi/8 | Acc_pi/12 |",
              "|---|---:|---:|---:|---:|"]

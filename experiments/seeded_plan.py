@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from mvkp_jax import bootstrap
+from mvkp_jax import bootstrap, scoring
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
 from mvkp_jax.workdir import load_predictions, predictions_path
 
@@ -24,20 +24,11 @@ TEST_SPLITS = ("test", *EXTRA_SPLITS)
 
 def split_errors(workdirs: Sequence[str], split: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(S, B) errors of the runs on ``split`` and the (B,) object ids to resample (None:
-    images). Raises ValueError when the runs scored different images."""
-    predictions = [load_predictions(w, split) for w in workdirs]
-    first = predictions[0]
-    # Predictions written before session 17 hold no instance ids; those that do must agree.
-    instances = [p["instance"] for p in predictions if "instance" in p]
-    for w, p in zip(workdirs[1:], predictions[1:]):
-        same = (p["true"].shape == first["true"].shape
-                and np.allclose(p["true"], first["true"], atol=1e-4)
-                and ("instance" not in p or np.array_equal(p["instance"], instances[0])))
-        if not same:
-            raise ValueError(f"{w} scored other {split} images than {workdirs[0]}: the runs "
-                             "must share one data set (data.root)")
-    return (np.stack([p["error_deg"] for p in predictions]),
-            bootstrap.known_groups(instances[0]) if instances else None)
+    images; ``scoring.paired_groups``). Raises ValueError when the runs scored different
+    images."""
+    predictions = {f"{w} ({split})": load_predictions(w, split) for w in workdirs}
+    return (np.stack([p["error_deg"] for p in predictions.values()]),
+            scoring.paired_groups(predictions))
 
 
 def shared_splits(workdirs: Sequence[str]) -> list[str]:

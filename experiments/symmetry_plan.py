@@ -49,15 +49,10 @@ class SplitErrors:
     def same_images(self, other: "SplitErrors") -> bool:
         """Whether ``other`` scored the same images in the same order (same angles, and the
         same models where both know them: two generator versions can share the angles)."""
-        if not _same_images(self.true, other.true):
+        if not scoring.same_images(self.true, other.true):
             return False
         return (self.models is None or other.models is None
                 or np.array_equal(self.models, other.models))
-
-
-def _same_images(true_a: np.ndarray, true_b: np.ndarray) -> bool:
-    """Whether two (B, 3) arrays of true angles are those of the same images, in order."""
-    return true_a.shape == true_b.shape and np.allclose(true_a, true_b, atol=1e-3)
 
 
 def _acc(errors: np.ndarray) -> float:
@@ -97,7 +92,7 @@ def rescore_with_errors(workdir: str
         pred = load_predictions(workdir, split)
         data, orders = _split(str(root), split)
         ann, params = data.annotations, data.meta["instance_params"]
-        if not _same_images(ann["angles"], pred["true"]):
+        if not scoring.same_images(ann["angles"], pred["true"]):
             raise ValueError(f"{predictions_path(workdir, split)} does not match the images of "
                              f"split {split!r} in {root}: score the workdir again")
         instances = ann["instance"]

@@ -91,22 +91,65 @@ def evaluate(predict_fn: PredictFn, arrays: Mapping[str, np.ndarray], *,
     pred = np.asarray(out.pop("angles"))
     errors, metrics = score_predictions(pred, arrays["angles"])
     predictions = {"predicted": pred, "true": np.asarray(arrays["angles"]), "error_deg": errors}
+    groups = None
     if "instance" in arrays:
         predictions["instance"] = np.asarray(arrays["instance"])
-        if known_groups(predictions["instance"]) is not None:
-            metrics["n_instances"] = int(np.unique(predictions["instance"]).size)
+        groups = known_groups(predictions["instance"])  # None on real photographs
+        if groups is not None:
+            metrics["n_instances"] = int(np.unique(groups).size)
     if intervals and errors.size > 1:
-        metrics.update(_intervals(errors, predictions.get("instance")))
+        metrics.update(_intervals(errors, groups))
     return {**predictions, **out}, metrics
 
 
-def _intervals(errors: np.ndarray, instances: np.ndarray | None) -> dict:
-    """``ci95`` (the metric_intervals) and ``ci95_resampled`` ("instances" or "images"; real
-    photographs, instance -1, resample images)."""
-    instances = known_groups(instances)
-    ci = metric_intervals(errors, groups=instances)
+def _intervals(errors: np.ndarray, groups: np.ndarray | None) -> dict:
+    """``ci95`` (the metric_intervals) and ``ci95_resampled`` ("instances", or "images" where
+    ``groups`` is None)."""
+    ci = metric_intervals(errors, groups=groups)
     return {"ci95": {key: list(v) for key, v in ci.items()},
-            "ci95_resampled": "images" if instances is None else "instances"}
+            "ci95_resampled": "images" if groups is None else "instances"}
+
+
+SAME_ANGLES_ATOL_DEG = 1e-3
+
+
+def same_images(true_a: np.ndarray, true_b: np.ndarray) -> bool:
+    """Whether two (B, 3) arrays of true angles (degrees) are those of the same images, in
+    order. Both are copies of one annotation array, so the tolerance only absorbs a float32
+    round trip."""
+    true_a, true_b = np.asarray(true_a), np.asarray(true_b)
+    return true_a.shape == true_b.shape and np.allclose(true_a, true_b,
+                                                        atol=SAME_ANGLES_ATOL_DEG)
+
+
+def paired_groups(predictions: Mapping[str, Mapping[str, np.ndarray]]) -> np.ndarray | None:
+    """The (B,) object ids by which to resample paired comparisons of several runs'
+    per-image errors (``bootstrap``); None to resample images.
+
+    ``predictions`` maps a run's name to its per-image arrays (``workdir.load_predictions``).
+    Every run must have scored the same images in the same order: equal "true" angles
+    (``same_images``), and equal "instance" ids among the runs that carry them. Runs written
+    before session 17 carry no ids; the true angles tie them to the same images, so the ids
+    of the other runs hold for them too. None when no run carries ids, or the ids name no
+    object (real photographs, instance -1) or only one.
+
+    Raises:
+      ValueError: naming the first run that scored other images than the first run.
+    """
+    if not predictions:
+        raise ValueError("no runs to pair")
+    (first_name, first), *rest = predictions.items()
+    ids = first.get("instance")
+    for name, p in rest:
+        same = same_images(p["true"], first["true"])
+        if same and "instance" in p:
+            same = ids is None or np.array_equal(p["instance"], ids)
+            ids = p["instance"] if ids is None else ids
+        if not same:
+            raise ValueError(f"{name} was scored on other images than {first_name} "
+                             "(their true angles or instance ids differ), so their errors "
+                             "cannot be paired: the runs must share one data set (data.root)")
+    return None if ids is None else known_groups(np.asarray(ids))
 
 
 def symmetry_aware_scores(predictions: Mapping[str, np.ndarray], orders: np.ndarray

@@ -310,7 +310,5 @@ def test_summaries_refuse_runs_scored_on_other_images(tmp_path):
     results = {"m=1": _fake_run(tmp_path / "m=1", errors, instance),
                "m=3": _fake_run(tmp_path / "m=3", errors, instance[::-1])}
     workdirs = {n: tmp_path / n for n in results}
-    with pytest.raises(ValueError, match="other test images"):
+    with pytest.raises(ValueError, match="m=3 was scored on other images than m=1"):
         ablations.write_summary(tmp_path, "views", quick.get_config(), results, workdirs)
-    paired = ablations.shared_instances({"a": {"instance": instance}, "b": {}})
-    assert paired is None  # a run from before instance ids: images are resampled

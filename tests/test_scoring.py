@@ -119,3 +119,33 @@ def test_real_photographs_without_object_ids_resample_images_not_one_group():
     alone = metric_intervals(predictions["error_deg"], groups=arrays["instance"],
                              num_resamples=4000)["acc_pi_6"]
     assert alone[1] - alone[0] == pytest.approx(expected[1] - expected[0], rel=0.2)
+
+
+def _run(true, instance=None):
+    return {"true": true, **({} if instance is None else {"instance": instance})}
+
+
+def test_paired_groups_takes_the_ids_of_any_run_that_has_them():
+    true = np.random.default_rng(0).uniform(0, 360, (12, 3))
+    instance = np.repeat(np.arange(4), 3)
+    # A run from before instance ids (no "instance") scored the same images as one with ids.
+    for runs in ({"old": _run(true), "new": _run(true, instance)},
+                 {"new": _run(true, instance), "old": _run(true + 1e-5)}):
+        np.testing.assert_array_equal(scoring.paired_groups(runs), instance)
+    assert scoring.paired_groups({"a": _run(true), "b": _run(true)}) is None
+    # Real photographs (instance -1) and a single object name no groups: resample images.
+    minus_one = np.full(12, -1)
+    assert scoring.paired_groups({"a": _run(true, minus_one), "b": _run(true)}) is None
+    assert scoring.paired_groups({"a": _run(true, np.zeros(12, int))}) is None
+
+
+@pytest.mark.parametrize("other", ["angles", "ids", "length"])
+def test_paired_groups_refuses_runs_scored_on_other_images(other):
+    true = np.random.default_rng(1).uniform(0, 360, (12, 3))
+    instance = np.repeat(np.arange(4), 3)
+    shifted = {"angles": _run(true[::-1], instance), "ids": _run(true, instance[::-1]),
+               "length": _run(true[:6], instance[:6])}[other]
+    # The mismatch is found whether or not a run in between lacks the ids.
+    with pytest.raises(ValueError, match="c was scored on other images than a"):
+        scoring.paired_groups({"a": _run(true, instance), "b": _run(true), "c": shifted})
+    assert scoring.same_images(true, true + 5e-4) and not scoring.same_images(true, true + 0.01)

@@ -62,7 +62,7 @@ def test_runs_on_other_images_or_unpaired_seeds_are_refused(runs, tmp_path):
     reference, variant, base, instance, true = runs
     shuffled = {s: v[::-1] for s, v in instance.items()}
     other = _run(tmp_path / "other", {k: v[0] for k, v in base.items()}, true, shuffled)
-    with pytest.raises(ValueError, match="scored other test images"):
+    with pytest.raises(ValueError, match=r"other \(test\) was scored on other images"):
         seeded_plan.compare(reference, [variant[0], other])
     with pytest.raises(ValueError, match="one reference run per variant run"):
         seeded_plan.compare(reference, variant[:1])
