@@ -156,7 +156,12 @@ def _weighted_statistics(errors: np.ndarray, weights: np.ndarray) -> dict[str, n
     return out
 
 
-def _percentile_interval(draws: np.ndarray, level: float) -> tuple[float, float]:
+def _percentile_interval(draws: np.ndarray, level: float, *ids: np.ndarray | None
+                         ) -> tuple[float, float]:
+    """The central ``level`` interval of ``draws``; NaN where a resampled set of ``ids``
+    holds one object (``_one_group``)."""
+    if _one_group(*ids):
+        return _UNDEFINED
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.nanpercentile(draws, [tail, 100.0 - tail])
     return float(low), float(high)
@@ -236,8 +241,7 @@ def _grouped_differences(a: np.ndarray, b: np.ndarray, ids_a: np.ndarray, ids_b:
     draws_a, draws_b = _weighted_statistics(a, weights_a), _weighted_statistics(b, weights_b)
     out = {}
     for key, statistic in STATISTICS.items():
-        low, high = (_UNDEFINED if _one_group(ids_a, ids_b) else
-                     _percentile_interval(draws_a[key] - draws_b[key], level))
+        low, high = _percentile_interval(draws_a[key] - draws_b[key], level, ids_a, ids_b)
         out[key] = {"difference": float(statistic(a) - statistic(b)), "low": low, "high": high}
     return out
 
@@ -280,8 +284,8 @@ def accuracy_ratio(errors_a: ArrayLike, errors_b: ArrayLike, *,
                                            threshold_deg)
                         for x, ids in ((a, ids_a), (b, ids_b)))
         with np.errstate(divide="ignore", invalid="ignore"):
-            low, high = (_UNDEFINED if _one_group(ids_a, ids_b) else _percentile_interval(
-                acc_a / np.where(acc_b > 0, acc_b, np.nan), level))
+            low, high = _percentile_interval(acc_a / np.where(acc_b > 0, acc_b, np.nan),
+                                             level, ids_a, ids_b)
         return {"ratio": float(np.mean(a < threshold_deg) / np.mean(b < threshold_deg)),
                 "low": low, "high": high}
 
@@ -358,7 +362,7 @@ def ratio_difference(shifted_a: ArrayLike, base_a: ArrayLike, shifted_b: ArrayLi
 
     draws = difference(resampled_accuracies(sa, sb, paired_shifted, ids[0], ids[2]),
                        resampled_accuracies(ba, bb, paired_base, ids[1], ids[3]))
-    low, high = _UNDEFINED if _one_group(*ids) else _percentile_interval(draws, level)
+    low, high = _percentile_interval(draws, level, *ids)
     point = difference(np.array([np.mean(sa < threshold_deg), np.mean(sb < threshold_deg)]),
                        np.array([np.mean(ba < threshold_deg), np.mean(bb < threshold_deg)]))
     return {"difference": float(point), "low": low, "high": high}
