@@ -76,12 +76,23 @@ def _source() -> dict[str, Any] | None:
     return {"commit": commit, "modified": dirty}
 
 
+def _opengl() -> dict[str, str] | None:
+    """``render.opengl_info()``; None where no OpenGL context can be made (no EGL)."""
+    try:
+        from mvkp_jax import render
+        return render.opengl_info()
+    except Exception:  # noqa: BLE001 - any failure to make a context means "unknown"
+        return None
+
+
 def environment() -> dict[str, Any]:
     """The machine and software of this process: python, platform, cpu_count, cpu (model and
-    SIMD flags), packages (versions), xla_flags, source (git commit or None)."""
+    SIMD flags), packages (versions), opengl (``render.opengl_info``: Mesa's version decides
+    the synthetic images' pixels; None without EGL), xla_flags, source (git commit or None)."""
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu_count": os.cpu_count(), "cpu": _cpu(), "packages": _versions(),
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), "source": _source()}
+            "opengl": _opengl(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "source": _source()}
 
 
 def fingerprint(paths: list[Path], *, root: Path) -> str:

@@ -224,6 +224,18 @@ class Renderer:
             node.mesh.is_visible = True
         return RenderOutput(np.ascontiguousarray(color[..., :3]), depth, depth > 0)
 
+    def gl_strings(self) -> dict[str, str]:
+        """{"vendor", "renderer", "version"} of this context's OpenGL implementation, e.g.
+        "llvmpipe (LLVM 15.0.6, 256 bits)" and "4.1 (Core Profile) Mesa 22.3.6": on the CPU,
+        Mesa's rasteriser (its version, and the vector width it picked for this CPU) decides
+        the rendered pixels."""
+        if self._gl is None:
+            raise RuntimeError("the renderer is closed")
+        self._gl._platform.make_current()
+        names = {"vendor": GL.GL_VENDOR, "renderer": GL.GL_RENDERER, "version": GL.GL_VERSION}
+        return {key: GL.glGetString(name).decode(errors="replace")
+                for key, name in names.items()}
+
     def close(self) -> None:
         """Release the GL context (idempotent)."""
         if self._gl is None:
@@ -249,6 +261,13 @@ class Renderer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def opengl_info() -> dict[str, str]:
+    """``Renderer.gl_strings`` of a fresh 8x8 context: the OpenGL implementation every
+    render of this process uses."""
+    with Renderer(8, 8) as renderer:
+        return renderer.gl_strings()
 
 
 def material_mesh(parts: list[trimesh.Trimesh], colors: ArrayLike, metallic: ArrayLike,

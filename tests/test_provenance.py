@@ -27,6 +27,32 @@ def test_environment_names_the_cpu_flags_and_package_versions_it_runs_with():
     assert json.loads(json.dumps(env)) == env  # what environment.json stores
 
 
+def test_environment_names_the_opengl_implementation_that_renders():
+    import pyrender
+    from OpenGL import GL
+
+    raw = pyrender.OffscreenRenderer(4, 4)  # pyrender's own context, not render.Renderer
+    try:
+        raw._platform.make_current()
+        expected = GL.glGetString(GL.GL_RENDERER).decode()
+        version = GL.glGetString(GL.GL_VERSION).decode()
+    finally:
+        raw._renderer.delete()  # not raw.delete(): it would terminate the shared EGL display
+    opengl = provenance.environment()["opengl"]
+    assert opengl["renderer"] == expected and opengl["version"] == version
+    assert opengl["vendor"]
+
+
+def test_environment_without_a_gl_context_records_none(monkeypatch):
+    from mvkp_jax import render
+
+    def no_context():
+        raise RuntimeError("eglInitialize failed")
+
+    monkeypatch.setattr(render, "opengl_info", no_context)
+    assert provenance.environment()["opengl"] is None
+
+
 def _synthetic_like(root, pixels):
     (root / "images").mkdir(parents=True)
     for i, value in enumerate(pixels):
