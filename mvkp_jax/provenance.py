@@ -39,7 +39,10 @@ SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512bw", "av
 
 
 def _cpu() -> dict[str, Any]:
-    """{"model", "simd": [flags of SIMD_FLAGS the CPU has]}; empty where /proc is absent."""
+    """{"model", "vendor", "family", "model_number", "stepping", "simd": [flags of SIMD_FLAGS
+    the CPU has]}; empty where /proc is absent. A virtual machine's model name can be just
+    "AMD EPYC"; family and model number tell the microarchitecture (23/49: Zen 2, 25: Zen 3
+    or 4), for which LLVM (in XLA and in Mesa's llvmpipe) tunes the code it generates."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
@@ -47,7 +50,9 @@ def _cpu() -> dict[str, Any]:
     fields = dict(line.split(":", 1) for line in text.splitlines()[:40] if ":" in line)
     fields = {k.strip(): v.strip() for k, v in fields.items()}
     flags = set(fields.get("flags", "").split())
-    return {"model": fields.get("model name", ""),
+    return {"model": fields.get("model name", ""), "vendor": fields.get("vendor_id", ""),
+            "family": fields.get("cpu family", ""), "model_number": fields.get("model", ""),
+            "stepping": fields.get("stepping", ""),
             "simd": [f for f in SIMD_FLAGS if f in flags]}
 
 

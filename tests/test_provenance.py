@@ -17,13 +17,16 @@ def test_environment_names_the_cpu_flags_and_package_versions_it_runs_with():
     env = provenance.environment()
     assert env["packages"]["jax"] == jax.__version__
     assert env["packages"]["numpy"] == np.__version__
-    flags = set()
+    flags, family = set(), None
     with open("/proc/cpuinfo") as f:
         for line in f:
+            if line.startswith("cpu family") and family is None:
+                family = line.split(":", 1)[1].strip()
             if line.startswith("flags"):
                 flags = set(line.split(":", 1)[1].split())
                 break
     assert env["cpu"]["simd"] == [f for f in provenance.SIMD_FLAGS if f in flags]
+    assert env["cpu"]["family"] == family and env["cpu"]["model_number"].isdigit()
     assert json.loads(json.dumps(env)) == env  # what environment.json stores
 
 
