@@ -22,6 +22,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from absl import logging
 
@@ -125,12 +126,35 @@ def arrays_fingerprint(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+def pixels_fingerprint(paths: list[Path], *, root: Path) -> str:
+    """sha256 over the images' paths relative to ``root`` and their decoded pixels (dtype,
+    shape, values), in sorted order: what training sees. Two encoders (a PNG's deflate
+    stream depends on the zlib build and its CPU dispatch) can write other bytes for the
+    same pixels; this fingerprint is equal for them.
+
+    Raises:
+      ValueError: naming an image that does not decode.
+    """
+    digest = hashlib.sha256()
+    for path in sorted(paths, key=lambda p: p.relative_to(root).as_posix()):
+        pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if pixels is None:
+            raise ValueError(f"{path} is not a readable image")
+        digest.update(f"{path.relative_to(root).as_posix()}\0{pixels.dtype.str}\0"
+                      f"{pixels.shape}\0".encode())
+        digest.update(np.ascontiguousarray(pixels).tobytes())
+    return digest.hexdigest()
+
+
 def synthetic_set_fingerprint(root: str | os.PathLike) -> dict[str, Any]:
-    """{"root", "images": sha256 of the images folder, "annotations": sha256 of the arrays
-    of annotations.npz, "num_images"} of a synthetic set (``data.synthetic`` format)."""
+    """{"root", "images": sha256 of the image files' bytes (``fingerprint``), "pixels": of
+    their decoded pixels (``pixels_fingerprint``), "annotations": of the arrays of
+    annotations.npz, "num_images"} of a synthetic set (``data.synthetic`` format). Equal
+    pixels under other bytes mean another PNG encoder, not other training data."""
     root = Path(root)
     images = [p for p in (root / "images").rglob("*") if p.is_file()]
     return {"root": str(root), "images": fingerprint(images, root=root),
+            "pixels": pixels_fingerprint(images, root=root),
             "annotations": arrays_fingerprint(root / "annotations.npz"),
             "num_images": len(images)}
 

@@ -5,6 +5,7 @@ import json
 import shutil
 import zipfile
 
+import cv2
 import numpy as np
 import pytest
 
@@ -56,12 +57,16 @@ def test_environment_without_a_gl_context_records_none(monkeypatch):
     assert provenance.environment()["opengl"] is None
 
 
-def _synthetic_like(root, pixels):
+def _synthetic_like(root, values):
     (root / "images").mkdir(parents=True)
-    for i, value in enumerate(pixels):
-        (root / "images" / f"{i:06d}.png").write_bytes(bytes([value]) * 64)
+    for i, value in enumerate(values):
+        _write_png(root / "images" / f"{i:06d}.png", np.full((4, 4, 3), value, np.uint8))
     np.savez(root / "annotations.npz", angles=np.arange(6.0).reshape(2, 3),
              split=np.array(["train", "test"]))
+
+
+def _write_png(path, pixels, compression=3):
+    assert cv2.imwrite(str(path), pixels, [cv2.IMWRITE_PNG_COMPRESSION, compression])
 
 
 def test_set_fingerprint_sees_a_changed_pixel_or_name_and_not_a_copy(tmp_path):
@@ -69,16 +74,37 @@ def test_set_fingerprint_sees_a_changed_pixel_or_name_and_not_a_copy(tmp_path):
     _synthetic_like(a, [1, 2, 3])
     shutil.copytree(a, b)
     fa, fb = provenance.synthetic_set_fingerprint(a), provenance.synthetic_set_fingerprint(b)
-    assert fa["images"] == fb["images"] and fa["annotations"] == fb["annotations"]
-    assert fa["num_images"] == 3
-    raw = bytearray((b / "images" / "000001.png").read_bytes())
-    raw[10] ^= 1
-    (b / "images" / "000001.png").write_bytes(bytes(raw))
-    assert provenance.synthetic_set_fingerprint(b)["images"] != fa["images"]
-    (b / "images" / "000001.png").write_bytes(bytes([2]) * 64)  # restored
-    assert provenance.synthetic_set_fingerprint(b)["images"] == fa["images"]
+    assert fa == {**fb, "root": fa["root"]} and fa["num_images"] == 3
+    image = b / "images" / "000001.png"
+    changed = np.full((4, 4, 3), 2, np.uint8)
+    changed[3, 0, 1] = 3
+    _write_png(image, changed)
+    fc = provenance.synthetic_set_fingerprint(b)
+    assert fc["images"] != fa["images"] and fc["pixels"] != fa["pixels"]
+    _write_png(image, np.full((4, 4, 3), 2, np.uint8))  # restored
+    assert provenance.synthetic_set_fingerprint(b)["pixels"] == fa["pixels"]
     (b / "images" / "000002.png").rename(b / "images" / "000009.png")
-    assert provenance.synthetic_set_fingerprint(b)["images"] != fa["images"]
+    fd = provenance.synthetic_set_fingerprint(b)
+    assert fd["images"] != fa["images"] and fd["pixels"] != fa["pixels"]
+
+
+def test_pixel_fingerprint_ignores_the_png_encoder_but_the_file_one_does_not(tmp_path):
+    rng = np.random.default_rng(0)
+    pixels = rng.integers(0, 4, (16, 16, 3), dtype=np.uint8)  # compressible: levels differ
+    _write_png(tmp_path / "fast.png", pixels, compression=1)
+    _write_png(tmp_path / "small.png", pixels, compression=9)
+    fast, small = tmp_path / "fast.png", tmp_path / "small.png"
+    assert fast.read_bytes() != small.read_bytes()
+    renamed = tmp_path / "renamed"
+    renamed.mkdir()
+    shutil.copy(small, renamed / "fast.png")  # the same relative name, other bytes
+    assert (provenance.pixels_fingerprint([fast], root=tmp_path)
+            == provenance.pixels_fingerprint([renamed / "fast.png"], root=renamed))
+    assert (provenance.fingerprint([fast], root=tmp_path)
+            != provenance.fingerprint([renamed / "fast.png"], root=renamed))
+    (renamed / "broken.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match="broken.png is not a readable image"):
+        provenance.pixels_fingerprint([renamed / "broken.png"], root=renamed)
 
 
 def test_arrays_fingerprint_ignores_the_zip_write_time_but_not_a_value(tmp_path):
