@@ -19,6 +19,7 @@ import json
 import os
 import platform
 import subprocess
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -94,10 +95,13 @@ def _opengl() -> dict[str, str] | None:
 def environment() -> dict[str, Any]:
     """The machine and software of this process: python, platform, cpu_count, cpu (model and
     SIMD flags), packages (versions), opengl (``render.opengl_info``: Mesa's version decides
-    the synthetic images' pixels; None without EGL), xla_flags, source (git commit or None)."""
+    the synthetic images' pixels; None without EGL), zlib (the system library that OpenCV's
+    PNG writer deflates with, so it decides the image files' bytes), xla_flags, source (git
+    commit or None)."""
     return {"python": platform.python_version(), "platform": platform.platform(),
             "cpu_count": os.cpu_count(), "cpu": _cpu(), "packages": _versions(),
-            "opengl": _opengl(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "opengl": _opengl(), "zlib": zlib.ZLIB_RUNTIME_VERSION,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "source": _source()}
 
 
