@@ -94,8 +94,8 @@ def _opengl() -> dict[str, str] | None:
 
 def environment() -> dict[str, Any]:
     """The machine and software of this process: python, platform, cpu_count, cpu (model and
-    SIMD flags), packages (versions), opengl (``render.opengl_info``: Mesa's version decides
-    the synthetic images' pixels; None without EGL), zlib (the system library that OpenCV's
+    SIMD flags), packages (versions), opengl (``render.opengl_info``: Mesa, which renders
+    the synthetic images; None without EGL), zlib (the system library that OpenCV's
     PNG writer deflates with, so it decides the image files' bytes), xla_flags, source (git
     commit or None)."""
     return {"python": platform.python_version(), "platform": platform.platform(),
@@ -133,8 +133,8 @@ def arrays_fingerprint(path: str | os.PathLike) -> str:
 def pixels_fingerprint(paths: list[Path], *, root: Path) -> str:
     """sha256 over the images' paths relative to ``root`` and their decoded pixels (dtype,
     shape, values), in sorted order: what training sees. Two encoders (a PNG's deflate
-    stream depends on the zlib build and its CPU dispatch) can write other bytes for the
-    same pixels; this fingerprint is equal for them.
+    stream depends on the zlib build and its settings) can write other bytes for the same
+    pixels; this fingerprint is equal for them.
 
     Raises:
       ValueError: naming an image that does not decode.
