@@ -69,5 +69,7 @@ def get_config():
     c.pose.steps = 2000
     c.pose.batch_size = 24
     c.pose.eval_every = 500
+    # No stage-2 warmup (cpu_full has one): 500 steps of it moved test Acc_pi/6 by +0.014
+    # [-0.015, +0.041] over 5 seeds here, and not the plateau escape (RESULTS.md, session 19).
     c.checkpoint.every = 200
     return c
