@@ -106,12 +106,18 @@ def environment() -> dict[str, Any]:
             "source": _source()}
 
 
+def _by_relative_name(paths: list[Path], root: Path) -> list[tuple[str, Path]]:
+    """(path relative to ``root`` in POSIX form, path), sorted by the former: the order and
+    names the fingerprints hash, the same on every file system."""
+    return sorted((p.relative_to(root).as_posix(), p) for p in paths)
+
+
 def fingerprint(paths: list[Path], *, root: Path) -> str:
     """sha256 over the files' paths relative to ``root`` and their bytes, in sorted order:
     equal for two copies of a data set rendered alike, different after a changed pixel."""
     digest = hashlib.sha256()
-    for path in sorted(paths, key=lambda p: p.relative_to(root).as_posix()):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+    for name, path in _by_relative_name(paths, root):
+        digest.update(name.encode() + b"\0")
         with open(path, "rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
                 digest.update(block)
@@ -141,12 +147,11 @@ def pixels_fingerprint(paths: list[Path], *, root: Path) -> str:
       ValueError: naming an image that does not decode.
     """
     digest = hashlib.sha256()
-    for path in sorted(paths, key=lambda p: p.relative_to(root).as_posix()):
+    for name, path in _by_relative_name(paths, root):
         pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if pixels is None:
             raise ValueError(f"{path} is not a readable image")
-        digest.update(f"{path.relative_to(root).as_posix()}\0{pixels.dtype.str}\0"
-                      f"{pixels.shape}\0".encode())
+        digest.update(f"{name}\0{pixels.dtype.str}\0{pixels.shape}\0".encode())
         digest.update(np.ascontiguousarray(pixels).tobytes())
     return digest.hexdigest()
 

@@ -138,14 +138,11 @@ def paired_groups(predictions: Mapping[str, Mapping[str, np.ndarray]]) -> np.nda
     """
     if not predictions:
         raise ValueError("no runs to pair")
-    (first_name, first), *rest = predictions.items()
-    ids = first.get("instance")
-    for name, p in rest:
-        same = same_images(p["true"], first["true"])
-        if same and "instance" in p:
-            same = ids is None or np.array_equal(p["instance"], ids)
-            ids = p["instance"] if ids is None else ids
-        if not same:
+    first_name, first = next(iter(predictions.items()))
+    ids = next((p["instance"] for p in predictions.values() if "instance" in p), None)
+    for name, p in predictions.items():
+        if not same_images(p["true"], first["true"]) or (
+                "instance" in p and not np.array_equal(p["instance"], ids)):
             raise ValueError(f"{name} was scored on other images than {first_name} "
                              "(their true angles or instance ids differ), so their errors "
                              "cannot be paired: the runs must share one data set (data.root)")

@@ -82,7 +82,8 @@ def test_set_fingerprint_sees_a_changed_pixel_or_name_and_not_a_copy(tmp_path):
     fc = provenance.synthetic_set_fingerprint(b)
     assert fc["images"] != fa["images"] and fc["pixels"] != fa["pixels"]
     _write_png(image, np.full((4, 4, 3), 2, np.uint8))  # restored
-    assert provenance.synthetic_set_fingerprint(b)["pixels"] == fa["pixels"]
+    restored = provenance.synthetic_set_fingerprint(b)
+    assert restored["images"] == fa["images"] and restored["pixels"] == fa["pixels"]
     (b / "images" / "000002.png").rename(b / "images" / "000009.png")
     fd = provenance.synthetic_set_fingerprint(b)
     assert fd["images"] != fa["images"] and fd["pixels"] != fa["pixels"]
