@@ -89,7 +89,9 @@ def _opengl() -> dict[str, str] | None:
     try:
         from mvkp_jax import render
         return render.opengl_info()
-    except Exception:  # noqa: BLE001 - any failure to make a context means "unknown"
+    except Exception as err:  # noqa: BLE001 - any failure to make a context means "unknown"
+        logging.warning("environment.json: no OpenGL context, so no renderer recorded (%s: %s)",
+                        type(err).__name__, err)
         return None
 
 

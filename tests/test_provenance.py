@@ -47,14 +47,16 @@ def test_environment_names_the_opengl_implementation_that_renders():
     assert opengl["vendor"]
 
 
-def test_environment_without_a_gl_context_records_none(monkeypatch):
+def test_environment_without_a_gl_context_records_none_and_says_why(monkeypatch, caplog):
     from mvkp_jax import render
 
     def no_context():
         raise RuntimeError("eglInitialize failed")
 
     monkeypatch.setattr(render, "opengl_info", no_context)
-    assert provenance.environment()["opengl"] is None
+    with caplog.at_level("WARNING"):
+        assert provenance.environment()["opengl"] is None
+    assert "RuntimeError: eglInitialize failed" in caplog.text
 
 
 def _synthetic_like(root, values):
