@@ -7,16 +7,18 @@ Run s of ``--variant`` is paired with run s of ``--reference`` (e.g. the two sha
 and all runs must have scored the same images (one ``data.root``). Per split (``test`` and,
 where scored, ``test_ood`` and ``test_appearance``): each setting's mean Acc_pi/6 over seeds
 and the mean paired difference, with a two-level 95% bootstrap interval over seeds and the
-objects shown (``experiments.seeded_plan``). Reads the saved predictions only; writes
-``--output`` and its ``.json`` twin atomically (existing files only with ``--overwrite``).
+objects shown (``experiments.seeded_plan``); on a synthetic set also per model style,
+plain and up to each model's symmetry. Reads the saved predictions (and a synthetic set's
+annotations) only; writes ``--output`` and its ``.json`` twin atomically (existing files
+only with ``--overwrite``).
 """
 
 from __future__ import annotations
 
-from absl import app, flags
+from absl import app, flags, logging
 
 from experiments import cli
-from experiments.seeded_plan import compare, format_table
+from experiments.seeded_plan import compare, compare_by_style, format_style_table, format_table
 
 _REFERENCE = flags.DEFINE_list("reference", None, "Evaluated workdirs of the reference "
                                "setting, one per seed.", required=True)
@@ -35,12 +37,19 @@ def main(argv):
     cli.existing_workdirs([*_REFERENCE.value, *_VARIANT.value])
     try:
         results = compare(_REFERENCE.value, _VARIANT.value)
+        try:
+            by_style = compare_by_style(_REFERENCE.value, _VARIANT.value)
+        except FileNotFoundError as err:  # the predictions outlived their synthetic set
+            logging.warning("no by-style table: %s", err)
+            by_style = {}
     except ValueError as err:
         raise app.UsageError(str(err)) from err
+    table = format_table(results, _REFERENCE.value, _VARIANT.value)
+    if by_style:
+        table += "\nBy model style (synthetic sets):\n\n" + format_style_table(by_style)
     cli.write_table(outputs, {"reference": _REFERENCE.value, "variant": _VARIANT.value,
-                              "splits": results},
-                    "Seeded comparison: variant minus reference",
-                    format_table(results, _REFERENCE.value, _VARIANT.value))
+                              "splits": results, "by_style": by_style},
+                    "Seeded comparison: variant minus reference", table)
 
 
 if __name__ == "__main__":

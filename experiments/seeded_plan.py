@@ -15,9 +15,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from experiments import symmetry_plan
 from mvkp_jax import bootstrap, scoring
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
-from mvkp_jax.workdir import load_predictions, predictions_path
+from mvkp_jax.workdir import load_config, load_predictions, predictions_path
 
 TEST_SPLITS = ("test", *EXTRA_SPLITS)
 
@@ -83,4 +84,54 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
             f"[{a['low']:+.3f}, {a['high']:+.3f}] | "
             + ", ".join(f"{v:+.3f}" for v in a["per_seed"])
             + f" | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
+def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
+                     num_resamples: int = 2000) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per split and per model style of a synthetic set, the paired variant-minus-reference
+    Acc_pi/6 over seeds, plain and up to each model's symmetry (``symmetry_plan``):
+    {split: {style: {"n", "n_objects", "acc_pi_6", "acc_pi_6_symmetry_aware"
+    (``bootstrap.seeded_difference``'s "acc_pi_6")}}}, with the style "all" for the whole
+    split. {} when a run is on real data (no styles). Raises ValueError when the runs scored
+    other images."""
+    runs = [*reference, *variant]
+    if any(load_config(w).data.source != "synthetic" for w in runs):
+        return {}
+    scored = [symmetry_plan.rescore_with_errors(w)[1] for w in runs]
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for split in [s for s in TEST_SPLITS if all(s in errors for errors in scored)]:
+        first = scored[0][split]
+        for w, errors in zip(runs[1:], scored[1:]):
+            if not first.same_images(errors[split]):
+                raise ValueError(f"{w} was scored on other images of {split!r} than {runs[0]}")
+        masks = {"all": np.ones(first.plain.size, bool),
+                 **{str(s): first.styles == s for s in np.unique(first.styles)}}
+        out[split] = {}
+        for style, mask in masks.items():
+            groups = None if first.instances is None else first.instances[mask]
+            entry = {"n": int(mask.sum()),
+                     "n_objects": None if groups is None else int(np.unique(groups).size)}
+            for key, kind in (("acc_pi_6", "plain"), ("acc_pi_6_symmetry_aware", "symmetric")):
+                e = np.stack([getattr(errors[split], kind)[mask] for errors in scored])
+                entry[key] = bootstrap.seeded_difference(
+                    e[len(reference):], e[:len(reference)], groups=groups,
+                    num_resamples=num_resamples)["acc_pi_6"]
+            out[split][style] = entry
+    return out
+
+
+def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Markdown: ``compare_by_style``'s differences, a row per split and style."""
+    def cell(d):
+        return f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
+
+    lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
+             "up to symmetry |", "|---|---|---:|---:|---:|---:|"]
+    for split, styles in by_style.items():
+        for style, r in styles.items():
+            objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
+            lines.append(f"| {split} | {style} | {r['n']}{objects} | {cell(r['acc_pi_6'])} | "
+                         + ", ".join(f"{v:+.3f}" for v in r["acc_pi_6"]["per_seed"])
+                         + f" | {cell(r['acc_pi_6_symmetry_aware'])} |")
     return "\n".join(lines) + "\n"

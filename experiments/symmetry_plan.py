@@ -38,13 +38,14 @@ class SplitErrors:
     """One split's per-image errors (B,) in degrees, plain and up to symmetry, and what pairs
     them with another run's: the true angles (B, 3) and each image's model (B,) as its
     parameters' JSON (None: not known); ``instances`` (B,), the bootstrap's groups (None:
-    resample images)."""
+    resample images); ``styles`` (B,), each image's model style (None: not known)."""
 
     plain: np.ndarray
     symmetric: np.ndarray
     true: np.ndarray
     models: np.ndarray | None = None
     instances: np.ndarray | None = None
+    styles: np.ndarray | None = None
 
     def same_images(self, other: "SplitErrors") -> bool:
         """Whether ``other`` scored the same images in the same order (same angles, and the
@@ -101,7 +102,7 @@ def rescore_with_errors(workdir: str
         errors = pred["error_deg"]
         models = np.array([json.dumps(params[i], sort_keys=True) for i in instances])
         errors_of[split] = SplitErrors(errors, sym_errors, pred["true"], models,
-                                       bootstrap.known_groups(instances))
+                                       bootstrap.known_groups(instances), styles)
         out[split] = {
             "n": int(errors.size),
             "plain": {"med_err": float(np.median(errors)), "acc_pi_6": _acc(errors)},

@@ -79,5 +79,42 @@ def test_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
     saved = json.loads(out.with_suffix(".json").read_text())
     assert set(saved["splits"]) == {"test", "test_ood"}
     assert "variant minus reference" in out.read_text()
+    assert saved["by_style"] == {}              # no synthetic set behind these predictions
+    assert "no by-style table" in run.stderr
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert again.returncode == 2 and "--overwrite" in again.stderr
+
+
+def test_by_style_is_the_seeded_difference_on_each_style(monkeypatch):
+    """``compare_by_style`` on hand-built per-image errors equals ``seeded_difference`` on
+    each style's images, plain and up to symmetry, with the objects as groups."""
+    from experiments import symmetry_plan
+
+    rng = np.random.default_rng(3)
+    n = 48
+    styles = np.array(["office"] * 24 + ["stool"] * 24)
+    instance = np.repeat(np.arange(n // 4), 4)
+    true = rng.uniform(0, 360, (n, 3))
+    plain = rng.uniform(0, 120, (4, n))        # runs: ref s0, ref s1, var s0, var s1
+    symmetric = np.minimum(plain, rng.uniform(0, 120, (4, n)))
+    scored = {f"run{r}": {"test_ood": symmetry_plan.SplitErrors(
+        plain[r], symmetric[r], true, None, instance, styles)} for r in range(4)}
+    monkeypatch.setattr(seeded_plan, "load_config", lambda w: smoke.get_config())
+    monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, scored[w]))
+    got = seeded_plan.compare_by_style(["run0", "run1"], ["run2", "run3"], num_resamples=300)
+    assert list(got["test_ood"]) == ["all", "office", "stool"]
+    for style, mask in (("all", np.ones(n, bool)), ("office", styles == "office"),
+                        ("stool", styles == "stool")):
+        r = got["test_ood"][style]
+        assert (r["n"], r["n_objects"]) == (mask.sum(), mask.sum() // 4)
+        for key, e in (("acc_pi_6", plain), ("acc_pi_6_symmetry_aware", symmetric)):
+            want = bootstrap.seeded_difference(e[2:, mask], e[:2, mask], groups=instance[mask],
+                                               num_resamples=300)["acc_pi_6"]
+            assert r[key]["difference"] == pytest.approx(want["difference"])
+            assert (r[key]["low"], r[key]["high"]) == pytest.approx((want["low"], want["high"]))
+    assert "| test_ood | stool | 24 (6) |" in seeded_plan.format_style_table(got)
+    shifted = {**scored, "run3": {"test_ood": symmetry_plan.SplitErrors(
+        plain[3], symmetric[3], true[::-1], None, instance, styles)}}
+    monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, shifted[w]))
+    with pytest.raises(ValueError, match="run3 was scored on other images of 'test_ood'"):
+        seeded_plan.compare_by_style(["run0", "run1"], ["run2", "run3"])
