@@ -379,3 +379,43 @@ def _softmax_shift(logits: jax.Array, temperature: float) -> jax.Array | float:
     if isinstance(temperature, (int, float)) and temperature >= _CONSTANT_SHIFT_MIN_T:
         return 1.0 / temperature
     return jnp.max(logits, axis=1, keepdims=True)
+
+
+def drop_keypoint_groups(key: jax.Array, maps: jax.Array,
+                         groups: tuple[tuple[int, ...], ...], *, num_views: int,
+                         prob: float) -> jax.Array:
+    """mvK with whole keypoint groups zeroed per example: a training augmentation.
+
+    Each example draws, for each group independently, whether it is dropped (probability
+    ``prob``); a dropped group's maps become zero in all ``num_views`` views, which is what an
+    invisible template keypoint gives (``keypoint_mask``). Keypoints in no group are kept.
+    Meant for the part groups of a schema (``KeypointSchema.part_groups``: legs, seat,
+    back), so that the pose network cannot lean on one part whose look or place a new shape
+    changes (a 5-star base for legs, no back).
+
+    Args:
+      key: PRNG key.
+      maps: (B, h, w, m*N), channel ``view * N + k`` (``correspondence_maps``).
+      groups: keypoint indices in [0, N), each group non-empty.
+      num_views: m.
+      prob: drop probability in [0, 1).
+    Returns:
+      maps' shape and dtype.
+    """
+    if not 0.0 <= prob < 1.0:
+        raise ValueError(f"prob must be in [0, 1); got {prob}")
+    _check_rank("maps", maps, 4, "(B, h, w, m*N)")
+    if num_views < 1 or maps.shape[-1] % num_views:
+        raise ValueError(f"maps' {maps.shape[-1]} channels are not num_views={num_views} "
+                         "blocks of N keypoints")
+    n = maps.shape[-1] // num_views
+    if not groups or any(not g or min(g) < 0 or max(g) >= n for g in groups):
+        raise ValueError(f"groups must be non-empty groups of keypoint indices in [0, {n}); "
+                         f"got {groups}")
+    member = np.zeros((len(groups), n), np.float32)          # (G, N)
+    for g, keypoints in enumerate(groups):
+        member[g, list(keypoints)] = 1.0
+    dropped = jax.random.bernoulli(key, prob, (maps.shape[0], len(groups)))   # (B, G)
+    dropped_keypoints = dropped.astype(jnp.float32) @ member > 0                # (B, N)
+    keep = jnp.tile(~dropped_keypoints, (1, num_views))                         # (B, m*N)
+    return jnp.where(keep[:, None, None, :], maps, jnp.zeros((), maps.dtype))

@@ -37,13 +37,16 @@ def pose_model_config(config: ml_collections.ConfigDict) -> PoseModelConfig:
     """The method's model (``CorrespondencePoseModel``) of an experiment config."""
     c, p = config.model.correspondence, config.model.pose
     resize_to = c.get("resize_to", None)  # 0 / None: no resize
+    schema = get_schema(config.category)
     return PoseModelConfig(
-        num_keypoints=get_schema(config.category).num_keypoints,
+        num_keypoints=schema.num_keypoints,
         num_views=int(config.model.num_views), encoder=encoder_config(config),
         bins=_bins(config), variant=str(c.variant), temperature=float(c.temperature),
         resize_to=int(resize_to) if resize_to else None,
         pose_width=float(p.width), use_query_branch=bool(p.use_query_branch),
-        dropout=float(p.dropout))
+        dropout=float(p.dropout),
+        part_dropout=float(legacy_value(config, "model.pose.part_dropout")),
+        part_groups=schema.part_groups)
 
 
 def baseline_config(config: ml_collections.ConfigDict) -> BaselineConfig:

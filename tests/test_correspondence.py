@@ -253,3 +253,58 @@ def test_grid_round_trip_and_zero_descriptor_gradient():
     dmap = jnp.zeros((3, 3, 4))
     grad = jax.grad(lambda m: corr.sample_descriptors(m, np.array([[4.5, 4.5]]), 4).sum())(dmap)
     assert np.all(np.isfinite(grad))
+
+
+# --------------------------------------------------------------------------- part dropout
+
+GROUPS = ((0, 1), (2,), (4, 3))  # keypoint 5 in no group: never dropped
+
+
+def test_drop_keypoint_groups_zeroes_whole_groups_in_every_view():
+    m, n = 3, 6
+    maps = np.random.default_rng(0).random((64, 2, 2, m * n)).astype(np.float32) + 0.1
+    out = np.asarray(corr.drop_keypoint_groups(jax.random.key(0), jnp.asarray(maps), GROUPS,
+                                               num_views=m, prob=0.4))
+    per_view = out.reshape(64, 2, 2, m, n)
+    original = maps.reshape(64, 2, 2, m, n)
+    kept = (per_view == original).all(axis=(1, 2))            # (B, m, N)
+    zero = (per_view == 0).all(axis=(1, 2))
+    assert (kept | zero).all()                                 # a map is kept or zeroed whole
+    assert (kept == kept[:, :1]).all()                         # the same in every view
+    for group in GROUPS:                                       # a group goes as one
+        assert (kept[:, 0, list(group)] == kept[:, 0, group[:1]]).all()
+    assert kept[:, :, 5].all()
+    assert 0 < zero[:, 0, [0, 2, 3]].sum() < 3 * 64            # some of each kind
+
+
+def test_drop_keypoint_groups_rate_and_independence():
+    b, p = 20000, 0.3
+    maps = jnp.ones((b, 1, 1, 2 * 6))
+    out = np.asarray(corr.drop_keypoint_groups(jax.random.key(1), maps, GROUPS, num_views=2,
+                                               prob=p))
+    dropped = out[:, 0, 0, [0, 2, 3]] == 0                     # one keypoint per group
+    sigma = np.sqrt(p * (1 - p) / b)
+    np.testing.assert_allclose(dropped.mean(axis=0), p, atol=5 * sigma)
+    both = (dropped[:, 0] & dropped[:, 1]).mean()              # independent groups
+    assert abs(both - p * p) < 5 * np.sqrt(p * p * (1 - p * p) / b)
+
+
+def test_drop_keypoint_groups_at_zero_is_the_identity_and_keeps_dtype():
+    maps = jnp.asarray(np.random.default_rng(2).random((4, 3, 3, 12)), jnp.float16)
+    out = corr.drop_keypoint_groups(jax.random.key(0), maps, GROUPS, num_views=2, prob=0.0)
+    assert out.dtype == jnp.float16
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(maps))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"prob": 1.0}, r"prob must be in \[0, 1\)"),
+    ({"prob": -0.1}, r"prob must be in \[0, 1\)"),
+    ({"num_views": 5}, "not num_views=5 blocks"),
+    ({"groups": ((0, 6),)}, r"keypoint indices in \[0, 6\)"),
+    ({"groups": ((),)}, "non-empty"),
+    ({"groups": ()}, "non-empty"),
+])
+def test_drop_keypoint_groups_refuses(kwargs, match):
+    args = {"groups": GROUPS, "num_views": 2, "prob": 0.2, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        corr.drop_keypoint_groups(jax.random.key(0), jnp.ones((1, 2, 2, 12)), **args)

@@ -5,11 +5,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
 from flax import nnx
 
 from experiments.configs import default, paper, smoke
-from mvkp_jax import experiment, model_config
+from mvkp_jax import correspondence, experiment, model_config
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.models import pose_model
 from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
@@ -44,6 +46,8 @@ def test_pose_model_config_mirrors_the_experiment_config(get_config):
     assert typed.resize_to == (c.resize_to or None)
     assert (typed.pose_width, typed.use_query_branch, typed.dropout) == (
         p.width, p.use_query_branch, p.dropout)
+    assert typed.part_dropout == p.part_dropout
+    assert typed.part_groups == get_schema(config.category).part_groups
     baseline = model_config.baseline_config(config)
     assert (baseline.encoder, baseline.bins, baseline.pose_width, baseline.dropout) == (
         typed.encoder, typed.bins, typed.pose_width, typed.dropout)
@@ -66,8 +70,9 @@ def test_correspondence_size():
 
 def test_defaults_are_the_default_experiment_config():
     config = default.get_config()
-    n = get_schema(config.category).num_keypoints
-    assert model_config.pose_model_config(config) == PoseModelConfig(num_keypoints=n)
+    schema = get_schema(config.category)
+    assert model_config.pose_model_config(config) == PoseModelConfig(
+        num_keypoints=schema.num_keypoints, part_groups=schema.part_groups)
     assert model_config.baseline_config(config) == BaselineConfig()
     assert model_config.encoder_config(config) == EncoderConfig()
 
@@ -79,6 +84,8 @@ def test_defaults_are_the_default_experiment_config():
     ({"variant": "cosine"}, "variant must be one of"),
     ({"resize_to": 0}, "resize_to"),
     ({"bins": (36, 18)}, "counts must be"),
+    ({"part_dropout": 1.0, "part_groups": ((0, 1),)}, r"part_dropout must be in \[0, 1\)"),
+    ({"part_dropout": 0.2}, "part_dropout > 0 needs part_groups"),
 ])
 def test_pose_model_config_refuses(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -103,6 +110,33 @@ def test_models_are_built_from_the_typed_configs():
     assert built["pose"].config == typed
     assert isinstance(built["baseline"], ViewpointBaseline)
     assert built["baseline"].config == model_config.baseline_config(config)
+
+
+def test_part_dropout_acts_in_training_only_and_as_drop_keypoint_groups():
+    config = smoke.get_config()
+    config.model.pose.part_dropout = 0.5
+    typed = model_config.pose_model_config(config)
+    model = CorrespondencePoseModel(typed, rngs=nnx.Rngs(0))
+    plain = CorrespondencePoseModel(dataclasses.replace(typed, part_dropout=0.0),
+                                    rngs=nnx.Rngs(0))
+    s, d = typed.image_size, typed.encoder.descriptor_dim
+    query = correspondence.l2_normalize(jax.random.normal(jax.random.key(0), (
+        4, DescriptorEncoder.output_size(s), DescriptorEncoder.output_size(s), d)))
+    templates = correspondence.l2_normalize(jax.random.normal(jax.random.key(1), (
+        typed.num_views, typed.num_keypoints, d)))
+    for name, logits in model.pose_logits(query, templates).items():     # inference: off
+        np.testing.assert_array_equal(logits, plain.pose_logits(query, templates)[name])
+    key = jax.random.key(2)
+    k_parts, k_rest = jax.random.split(key)
+    maps = correspondence.drop_keypoint_groups(
+        k_parts, plain.correspondence_maps(query, templates), typed.part_groups,
+        num_views=typed.num_views, prob=0.5)
+    expected = plain.pose_net(maps, query, train=True, key=k_rest)
+    got = model.pose_logits(query, templates, train=True, key=key)
+    for name in expected:
+        np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="key is required"):
+        model.pose_logits(query, templates, train=True)
 
 
 def test_parameter_tree_names_are_the_checkpoint_layout():

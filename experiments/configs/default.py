@@ -89,6 +89,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.model.pose.width = 0.25
     c.model.pose.use_query_branch = True
     c.model.pose.dropout = 0.5
+    # Stage-2 training zeroes a part's maps (legs, seat or back, all views) per example with
+    # this probability (``correspondence.drop_keypoint_groups``); measured in RESULTS.md,
+    # "Part dropout in stage 2".
+    c.model.pose.part_dropout = 0.0
     c.model.pose.bins = (360, 90, 50)
 
     c.descriptor = ml_collections.ConfigDict()

@@ -38,6 +38,10 @@ class PoseModelConfig:
         (``correspondence.correspondence_maps``); ``resize_to`` (None: no resize) applies to
         the "authors" variant only.
       pose_width, use_query_branch, dropout: the ``PoseNetwork``'s.
+      part_dropout, part_groups: in training, each of the keypoint groups ``part_groups``
+        (the schema's ``part_groups``) has its correspondence maps zeroed in every view
+        with probability ``part_dropout``, per example
+        (``correspondence.drop_keypoint_groups``); 0: off.
     """
 
     num_keypoints: int
@@ -50,8 +54,14 @@ class PoseModelConfig:
     pose_width: float = 0.25
     use_query_branch: bool = True
     dropout: float = 0.5
+    part_dropout: float = 0.0
+    part_groups: tuple[tuple[int, ...], ...] = ()
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.part_dropout < 1.0:
+            raise ValueError(f"part_dropout must be in [0, 1); got {self.part_dropout}")
+        if self.part_dropout > 0 and not self.part_groups:
+            raise ValueError("part_dropout > 0 needs part_groups (the keypoint groups to drop)")
         if self.num_views < 1:
             raise ValueError(f"num_views must be >= 1, got {self.num_views}")
         n_az = self.pose_bins.azimuth.num_bins
@@ -140,12 +150,22 @@ class CorrespondencePoseModel(nnx.Module):
     def pose_logits(self, query_desc: jax.Array, template_desc: jax.Array,
                     template_mask: jax.Array | None = None, *, train: bool = False,
                     key: jax.Array | None = None) -> dict[str, jax.Array]:
-        """Descriptor maps (B, h, w, d) and template descriptors (m, N, d) -> logits."""
+        """Descriptor maps (B, h, w, d) and template descriptors (m, N, d) -> logits. With
+        ``train`` and ``config.part_dropout`` > 0, whole keypoint groups' maps are zeroed per
+        example first, drawn from ``key``."""
         expected = (self.num_views, self.num_keypoints, query_desc.shape[-1])
         if template_desc.shape != expected:
             raise ValueError(f"template_desc must be {expected} (views, keypoints, d); got "
                              f"{template_desc.shape}")
         maps = self.correspondence_maps(query_desc, template_desc, template_mask)
+        if train and self.config.part_dropout > 0:
+            if key is None:
+                raise ValueError("key is required when train=True and part_dropout > 0")
+            # Split only here, so that runs without it keep the pose network's dropout draws.
+            k_parts, key = jax.random.split(key)
+            maps = correspondence.drop_keypoint_groups(
+                k_parts, maps, self.config.part_groups, num_views=self.num_views,
+                prob=self.config.part_dropout)
         query = query_desc if self.pose_net.use_query_branch else None
         return self.pose_net(maps, query, train=train, key=key)
 
