@@ -90,8 +90,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.model.pose.use_query_branch = True
     c.model.pose.dropout = 0.5
     # Stage-2 training zeroes a part's maps (legs, seat or back, all views) per example with
-    # this probability (``correspondence.drop_keypoint_groups``); measured in RESULTS.md,
-    # "Part dropout in stage 2".
+    # this probability (``correspondence.drop_keypoint_groups``). 0.2 on ``quick``, 5 seeds:
+    # held-out styles +0.006 [-0.028, +0.037] (RESULTS.md, "Part dropout in stage 2").
     c.model.pose.part_dropout = 0.0
     c.model.pose.bins = (360, 90, 50)
 
