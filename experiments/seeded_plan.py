@@ -80,8 +80,7 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
         objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
         lines.append(
             f"| {split} | {r['n']}{objects} | {r['reference']['acc_pi_6']['value']:.3f} | "
-            f"{r['variant']['acc_pi_6']['value']:.3f} | {a['difference']:+.3f} "
-            f"[{a['low']:+.3f}, {a['high']:+.3f}] | "
+            f"{r['variant']['acc_pi_6']['value']:.3f} | {symmetry_plan.difference_cell(a)} | "
             + ", ".join(f"{v:+.3f}" for v in a["per_seed"])
             + f" | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
     return "\n".join(lines) + "\n"
@@ -123,9 +122,7 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``'s differences, a row per split and style."""
-    def cell(d):
-        return f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
-
+    cell = symmetry_plan.difference_cell
     lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
              "up to symmetry |", "|---|---|---:|---:|---:|---:|"]
     for split, styles in by_style.items():

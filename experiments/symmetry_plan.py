@@ -167,7 +167,8 @@ def paired_differences(errors: dict[str, SplitErrors], reference: dict[str, Spli
     return out
 
 
-def _difference_cell(d: dict[str, Any] | None) -> str:
+def difference_cell(d: dict[str, Any] | None) -> str:
+    """A bootstrap difference as "+0.012 [-0.010, +0.034]" ("n/a" for none)."""
     if not d or d["difference"] is None:
         return "n/a"
     return f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
@@ -185,10 +186,10 @@ def format_paired_table(reference: str, differences: dict[str, dict[str, dict[st
         for split, d in splits.items():
             images = "same" if d["paired"] else "other"
             lines.append(f"| {workdir} | {split} | {d['n']} | {images} | "
-                         f"{_difference_cell(d['acc_pi_6'])} "
-                         f"| {_difference_cell(d['acc_pi_6_symmetry_aware'])} | "
-                         f"{_difference_cell(d.get('ratio'))} | "
-                         f"{_difference_cell(d.get('ratio_symmetry_aware'))} |")
+                         f"{difference_cell(d['acc_pi_6'])} "
+                         f"| {difference_cell(d['acc_pi_6_symmetry_aware'])} | "
+                         f"{difference_cell(d.get('ratio'))} | "
+                         f"{difference_cell(d.get('ratio_symmetry_aware'))} |")
     return "\n".join(lines) + "\n"
 
 
