@@ -11,13 +11,17 @@ objects shown (``experiments.seeded_plan``); on a synthetic set also per model s
 plain and up to each model's symmetry. Reads the saved predictions (and a synthetic set's
 annotations) only; writes ``--output`` and its ``.json`` twin atomically (existing files
 only with ``--overwrite``).
+
+``--stage=descriptor`` compares stage-1 runs instead, from their descriptor reports: PCK and
+keypoint identity per split, and on each shifted split its ratio to in-family
+(``experiments.descriptor_seeded_plan``).
 """
 
 from __future__ import annotations
 
 from absl import app, flags, logging
 
-from experiments import cli
+from experiments import cli, descriptor_seeded_plan
 from experiments.seeded_plan import compare, compare_by_style, format_style_table, format_table
 
 _REFERENCE = flags.DEFINE_list("reference", None, "Evaluated workdirs of the reference "
@@ -27,6 +31,8 @@ _VARIANT = flags.DEFINE_list("variant", None, "Evaluated workdirs of the variant
 _OUTPUT = flags.DEFINE_string("output", "seeded_compare.md", "Markdown table to write (and "
                               ".json).")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace existing output files.")
+_STAGE = flags.DEFINE_enum("stage", "pose", ["pose", "descriptor"], "pose: Acc_pi/6 from the "
+                           "saved predictions; descriptor: the stage-1 reports' PCK.")
 flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
@@ -35,6 +41,9 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     outputs = cli.table_outputs(_OUTPUT.value, _OVERWRITE.value)
     cli.existing_workdirs([*_REFERENCE.value, *_VARIANT.value])
+    if _STAGE.value == "descriptor":
+        _compare_descriptors(outputs)
+        return
     try:
         results = compare(_REFERENCE.value, _VARIANT.value)
         try:
@@ -50,6 +59,18 @@ def main(argv):
     cli.write_table(outputs, {"reference": _REFERENCE.value, "variant": _VARIANT.value,
                               "splits": results, "by_style": by_style},
                     "Seeded comparison: variant minus reference", table)
+
+
+def _compare_descriptors(outputs) -> None:
+    try:
+        results = descriptor_seeded_plan.compare(_REFERENCE.value, _VARIANT.value)
+    except (ValueError, FileNotFoundError) as err:
+        raise app.UsageError(str(err)) from err
+    cli.write_table(outputs, {"reference": _REFERENCE.value, "variant": _VARIANT.value,
+                              "stage": "descriptor", "splits": results},
+                    "Seeded stage-1 comparison: variant minus reference",
+                    descriptor_seeded_plan.format_table(results, _REFERENCE.value,
+                                                        _VARIANT.value))
 
 
 if __name__ == "__main__":

@@ -519,6 +519,98 @@ def seeded_curve_difference(errors_a: ArrayLike, errors_b: ArrayLike,
             "low": low.tolist(), "high": high.tolist(), "per_seed": per_seed.tolist()}
 
 
+def _seeded_rates(name: str, hits: ArrayLike, counts: ArrayLike) -> tuple[np.ndarray, ...]:
+    h, c = np.asarray(hits, np.float64), np.asarray(counts, np.float64)
+    if h.ndim != 2 or h.shape != c.shape:
+        raise ValueError(f"{name}: hits and counts must be (S, B) arrays of one shape; got "
+                         f"{h.shape} and {c.shape}")
+    if not (np.all(np.isfinite(c)) and np.all((0 <= h) & (h <= c))):
+        raise ValueError(f"{name}: need 0 <= hits <= counts, finite")
+    return h, c
+
+
+def _pooled(h: np.ndarray, c: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(S',) each drawn seed's rate sum(hits) / sum(counts) over the drawn images."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return h[rows, cols].sum(-1) / c[rows, cols].sum(-1)
+
+
+def seeded_rate_difference(hits_a: ArrayLike, counts_a: ArrayLike, hits_b: ArrayLike,
+                           counts_b: ArrayLike, *, groups: ArrayLike | None = None,
+                           level: float = 0.95, num_resamples: int = 2000, seed: int = 0
+                           ) -> dict[str, Any]:
+    """A pooled rate (e.g. PCK: hits over counted points of all images) of A minus B over
+    several training seeds, with ``seeded_difference``'s two-level bootstrap.
+
+    Args:
+      hits_a, counts_a, hits_b, counts_b: (S, B): row s is the run with seed s, column i
+        the same test image everywhere.
+      groups: (B,) each image's object: whole objects are resampled.
+    Returns:
+      {"difference" (mean over seeds of each seed's difference), "low", "high",
+      "per_seed", "seed_sd", "a", "b" (each setting's mean rate over seeds)}.
+    """
+    ha, ca = _seeded_rates("a", hits_a, counts_a)
+    hb, cb = _seeded_rates("b", hits_b, counts_b)
+    if ha.shape != hb.shape:
+        raise ValueError(f"a and b must hold the same seeds and images; got {ha.shape} and "
+                         f"{hb.shape}")
+    rows, cols = np.arange(ha.shape[0])[:, None], np.arange(ha.shape[1])[None, :]
+    rate_a, rate_b = _pooled(ha, ca, rows, cols), _pooled(hb, cb, rows, cols)
+    low, high = _two_level(
+        lambda r, c: np.mean(_pooled(ha, ca, r, c) - _pooled(hb, cb, r, c)), ha.shape,
+        groups=groups, level=level, num_resamples=num_resamples, seed=seed)
+    return {**_over_seeds("difference", rate_a - rate_b, float(low), float(high)),
+            "a": float(rate_a.mean()), "b": float(rate_b.mean())}
+
+
+def seeded_rate_ratio_difference(shifted: tuple[ArrayLike, ...], base: tuple[ArrayLike, ...],
+                                 *, groups_shifted: ArrayLike | None = None,
+                                 groups_base: ArrayLike | None = None, level: float = 0.95,
+                                 num_resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """How much more of its base rate A keeps on a shifted test set than B, over seeds.
+
+    Per seed, ratio = rate on the shifted images / rate on the base images; the result is the
+    mean over seeds of ratio(A) - ratio(B). Each resample draws seeds, and independently the
+    shifted and the base images (whole objects where grouped), since the two sets differ.
+
+    Args:
+      shifted, base: (hits_a, counts_a, hits_b, counts_b), each (S, B_shifted) or (S, B_base).
+    Returns:
+      {"difference", "low", "high", "per_seed", "seed_sd", "a", "b" (mean ratios)}.
+    """
+    sa, sca = _seeded_rates("shifted a", shifted[0], shifted[1])
+    sb, scb = _seeded_rates("shifted b", shifted[2], shifted[3])
+    ba, bca = _seeded_rates("base a", base[0], base[1])
+    bb, bcb = _seeded_rates("base b", base[2], base[3])
+    if not sa.shape == sb.shape or not ba.shape == bb.shape or sa.shape[0] != ba.shape[0]:
+        raise ValueError("shifted and base must hold the same seeds, a and b the same images")
+
+    def ratios(r, cs, cb):
+        return (_pooled(sa, sca, r, cs) / _pooled(ba, bca, r, cb),
+                _pooled(sb, scb, r, cs) / _pooled(bb, bcb, r, cb))
+
+    s_count = sa.shape[0]
+    ids_s = _group_ids("groups_shifted", groups_shifted, sa.shape[1])
+    ids_b = _group_ids("groups_base", groups_base, ba.shape[1])
+    all_rows = np.arange(s_count)[:, None]
+    ra, rb = ratios(all_rows, np.arange(sa.shape[1])[None, :], np.arange(ba.shape[1])[None, :])
+    if _one_group(ids_s, ids_b):
+        low = high = float("nan")
+    else:
+        draw_s, draw_b = _column_sampler(sa.shape[1], ids_s), _column_sampler(ba.shape[1], ids_b)
+        rng = np.random.default_rng(seed)
+        draws = []
+        for _ in range(num_resamples):
+            rows = rng.integers(0, s_count, s_count)[:, None]
+            a, b = ratios(rows, draw_s(rng), draw_b(rng))
+            draws.append(np.mean(a - b))
+        tail = (1.0 - level) / 2.0
+        low, high = (float(v) for v in np.nanquantile(draws, [tail, 1.0 - tail]))
+    return {**_over_seeds("difference", ra - rb, low, high),
+            "a": float(ra.mean()), "b": float(rb.mean())}
+
+
 def _over_seeds(name: str, per_seed: np.ndarray, low: float, high: float) -> dict[str, Any]:
     """{name: mean over seeds, "low", "high", "per_seed", "seed_sd" (ddof 1; 0 for one)}."""
     return {name: float(per_seed.mean()), "low": low, "high": high,

@@ -486,14 +486,19 @@ def plot_maps(images: np.ndarray, maps: np.ndarray, keypoints: np.ndarray,
 
 def write_descriptor_report(out_dir: str | Path, metrics: Mapping[str, Any],
                             per_image: Mapping[str, np.ndarray], *, test: Mapping[str, np.ndarray],
-                            views: Mapping[str, np.ndarray], category: str) -> Path:
+                            views: Mapping[str, np.ndarray], category: str,
+                            split_per_image: Mapping[str, Mapping[str, np.ndarray]] | None = None
+                            ) -> Path:
     """Write report.json, report.md, per_image.npz, maps.png and limits.png (identity by
-    azimuth gap and the confusion matrix) under ``out_dir``."""
+    azimuth gap and the confusion matrix) under ``out_dir``, and ``per_image_<split>.npz``
+    for each shifted split in ``split_per_image`` (for paired comparisons across runs)."""
     out = Path(out_dir)
     atomic.write_json(out / "report.json", metrics, indent=2, sort_keys=True)
     atomic.write_text(out / "report.md", format_markdown(metrics))
-    atomic.save_npz(out / "per_image.npz",
-                    {k: v for k, v in per_image.items() if k != "sample_maps"})
+    for name, arrays in {"per_image": per_image, **{
+            f"per_image_{split}": v for split, v in (split_per_image or {}).items()}}.items():
+        atomic.save_npz(out / f"{name}.npz",
+                        {k: v for k, v in arrays.items() if k != "sample_maps"})
     schema = get_schema(category)
     maps = per_image["sample_maps"]
     shown = [k for k in (0, 2, 8) if k < schema.num_keypoints] or [0]
@@ -535,10 +540,11 @@ def score_encoder(config, workdir: str | Path, data, encode: Callable[[jax.Array
 
     test = data.split_arrays("test")
     metrics, per_image = evaluate("test")
-    if data.extra:
-        metrics["by_split"] = {split: split_summary(*evaluate(split), per_image,
-                                                    int(config.seed))
-                               for split in data.extra}
+    shifted = {split: evaluate(split) for split in data.extra}
+    if shifted:
+        metrics["by_split"] = {split: split_summary(*result, per_image, int(config.seed))
+                               for split, result in shifted.items()}
     write_descriptor_report(wd.descriptor_report_dir(workdir), metrics, per_image, test=test,
-                            views=data.template_views, category=str(config.category))
+                            views=data.template_views, category=str(config.category),
+                            split_per_image={s: r[1] for s, r in shifted.items()})
     return metrics

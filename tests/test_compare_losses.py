@@ -73,6 +73,11 @@ def test_compare_writes_its_table_with_an_import_path_loss(tmp_path):
             if after[name]["value"] > 0:
                 assert summary[f"{name}_ratio"]["value"] == pytest.approx(
                     summary[name]["value"] / after[name]["value"])
+        # Each split's per-image counts are written for paired comparisons across runs.
+        with np.load(report.parent / f"per_image_{split}.npz") as arrays:
+            assert len(arrays["pck_count"]) == summary["num_images"]
+            assert arrays["pck_8_hits"].sum() / arrays["pck_count"].sum() == pytest.approx(
+                summary["pck_8"]["value"])
     assert "| test_ood |" in (report.parent / "report.md").read_text()
 
 
