@@ -10,6 +10,7 @@ import ml_collections
 
 from mvkp_jax.errors import ConfigError
 from mvkp_jax.train.optim import SCHEDULE_KWARGS
+from mvkp_jax.train.warp import WARP_DEFAULTS
 
 # Sub-dicts whose keys are free-form keyword arguments (of a loss or schedule).
 OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
@@ -24,7 +25,8 @@ LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
                    "data.views_per_instance": 8, "model.pose.part_dropout": 0.0,
                    **{f"{stage}.schedule_kwargs.{key}": value
                       for stage in ("descriptor", "pose")
-                      for key, value in SCHEDULE_KWARGS.items()}}
+                      for key, value in SCHEDULE_KWARGS.items()},
+                   **{f"descriptor.warp.{key}": value for key, value in WARP_DEFAULTS.items()}}
 
 
 def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:
@@ -33,7 +35,9 @@ def legacy_value(config: ml_collections.ConfigDict, path: str) -> Any:
     *sections, leaf = path.split(".")
     node = config
     for key in sections:
-        node = node[key]
+        node = node.get(key)
+        if node is None:  # a whole section added since (e.g. descriptor.warp)
+            return LEGACY_DEFAULTS[path]
     return node.get(leaf, LEGACY_DEFAULTS[path])
 
 

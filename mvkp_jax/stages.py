@@ -54,6 +54,7 @@ from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import stage_steps, stage_train_state
 from mvkp_jax.train.loop import LoopConfig, run_loop
 from mvkp_jax.train.state import StepLossFn, TrainState
+from mvkp_jax.train.warp import WARP_DEFAULTS, check_warp
 from mvkp_jax.train.writer import MetricWriter
 
 EVAL_BATCH = 32
@@ -148,6 +149,18 @@ def _augment(config: ml_collections.ConfigDict) -> dict[str, Any]:
             "resize_fractions": tuple(a.resize_fractions)}
 
 
+def _warp(config: ml_collections.ConfigDict) -> dict[str, float]:
+    """``descriptor.warp`` as ``train.warp.random_warp``'s kwargs (prob 0 in older configs),
+    checked here so that a bad value stops the run before stage 1 compiles."""
+    kwargs = {name: float(legacy_value(config, f"descriptor.warp.{name}"))
+              for name in WARP_DEFAULTS}
+    try:
+        check_warp(**kwargs)
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+    return kwargs
+
+
 def _flip_prob(config: ml_collections.ConfigDict) -> float:
     """``data.augment.flip_prob`` (0 in configs from before it), for stage 2 and the
     baseline; the pose bins must be mirror-symmetric, as for the test-time flip."""
@@ -221,7 +234,7 @@ def descriptor_stage(config: ml_collections.ConfigDict) -> StageSpec:
     contrastive = losses.get_loss(config.descriptor.loss,
                                   **losses.loss_kwargs_from_config(config.descriptor))
     loss_fn = stage1.make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride,
-                                             augment=_augment(config))
+                                             augment=_augment(config), warp=_warp(config))
     return StageSpec(name="descriptor", section="descriptor", model=model, loss_fn=loss_fn,
                      batch_fn=_descriptor_batches, eval_fn=_descriptor_eval)
 

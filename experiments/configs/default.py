@@ -9,6 +9,7 @@ from ml_collections import config_dict
 
 from mvkp_jax import losses
 from mvkp_jax.train.optim import SCHEDULE_KWARGS
+from mvkp_jax.train.warp import WARP_DEFAULTS
 
 
 def _loss_section(name: str) -> ml_collections.ConfigDict:
@@ -124,6 +125,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # Pair each image with a template render whose azimuth is at most this many degrees
     # from the image's (180: any render, as the paper; see RESULTS.md "Stage 1").
     c.descriptor.pair_max_azimuth_gap = 180.0
+    # Warp each training image (anisotropic scale, shear, a smooth bend) with probability
+    # ``prob`` and move its points along, so that descriptors do not lean on the training
+    # shapes' proportions (mvkp_jax.train.warp; not in the authors' recipe). 0: off.
+    c.descriptor.warp = ml_collections.ConfigDict(WARP_DEFAULTS)
     c.descriptor.eval_every = 500
     c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
 

@@ -20,6 +20,7 @@ from flax import nnx
 from mvkp_jax import geometry
 from mvkp_jax.losses import CorrespondenceLossFn
 from mvkp_jax.train.augment import augment_images
+from mvkp_jax.train.warp import random_warp
 
 
 def pick_templates(image_azimuth: np.ndarray, pool_azimuth: np.ndarray, max_gap: float,
@@ -50,23 +51,30 @@ def pick_templates(image_azimuth: np.ndarray, pool_azimuth: np.ndarray, max_gap:
 
 
 def make_descriptor_loss_fn(contrastive_fn: CorrespondenceLossFn, *, stride: int,
-                            augment: Mapping[str, Any] | None = None
+                            augment: Mapping[str, Any] | None = None,
+                            warp: Mapping[str, Any] | None = None
                             ) -> Callable[[nnx.Module, dict, jax.Array], tuple]:
     """``loss_fn(encoder, pair_batch, key)`` for ``train.state.make_train_step``.
 
     ``contrastive_fn`` has the signature of ``mvkp_jax.losses.contrastive`` (hyper-parameters
-    bound, e.g. by ``losses.get_loss``). ``augment`` (kwargs of ``augment_images``) is applied
-    to ``image1`` only: the template renders are clean by construction.
+    bound, e.g. by ``losses.get_loss``). ``augment`` (kwargs of ``augment_images``) and
+    ``warp`` (kwargs of ``train.warp.random_warp``, which also moves ``points1``; None or
+    ``prob`` 0: off) are applied to ``image1`` only: the template renders are clean by
+    construction.
     """
+    warp = dict(warp) if warp and warp["prob"] > 0 else None
 
     def loss_fn(encoder, batch, key):
         k_aug, k_loss = jax.random.split(key)
-        image1 = batch["image1"]
+        image1, points1, valid = batch["image1"], batch["points1"], batch["valid"]
+        if warp:  # split only here, so that runs without the warp keep their draws
+            k_aug, k_warp = jax.random.split(k_aug)
+            image1, points1, valid = random_warp(k_warp, image1, points1, valid, **warp)
         if augment:
             image1 = augment_images(k_aug, image1, **augment)
         b = image1.shape[0]
         desc = encoder(jnp.concatenate([image1, batch["image2"]], axis=0), train=True)
-        return contrastive_fn(desc[:b], desc[b:], batch["points1"], batch["points2"],
-                              batch["valid"], k_loss, stride=stride)
+        return contrastive_fn(desc[:b], desc[b:], points1, batch["points2"], valid, k_loss,
+                              stride=stride)
 
     return loss_fn
