@@ -127,7 +127,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.descriptor.pair_max_azimuth_gap = 180.0
     # Warp each training image (anisotropic scale, shear, a smooth bend) with probability
     # ``prob`` and move its points along, so that descriptors do not lean on the training
-    # shapes' proportions (mvkp_jax.train.warp; not in the authors' recipe). 0: off.
+    # shapes' proportions (mvkp_jax.train.warp; not in the authors' recipe). 0: off. prob 0.75
+    # on ``quick``, 5 stage-1 seeds: held-out styles' PCK@8 -0.006 [-0.016, +0.004] (RESULTS.md,
+    # "A stage-1 warp").
     c.descriptor.warp = ml_collections.ConfigDict(WARP_DEFAULTS)
     c.descriptor.eval_every = 500
     c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
