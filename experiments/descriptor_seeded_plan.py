@@ -112,7 +112,6 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
             ratio = r.get("ratio", {}).get(stat)
             ratios = "" if ratio is None else f"{ratio['b']:.3f} / {ratio['a']:.3f}"
             lines.append(f"| {split} | {r['n']}{objects} | {stat} | {d['b']:.3f} | "
-                         f"{d['a']:.3f} | {cell(d)} | "
-                         + ", ".join(f"{v:+.3f}" for v in d["per_seed"])
-                         + f" | {ratios} | {'' if ratio is None else cell(ratio)} |")
+                         f"{d['a']:.3f} | {cell(d)} | {symmetry_plan.per_seed_cell(d)} | "
+                         f"{ratios} | {'' if ratio is None else cell(ratio)} |")
     return "\n".join(lines) + "\n"

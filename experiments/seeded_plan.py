@@ -81,8 +81,8 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
         lines.append(
             f"| {split} | {r['n']}{objects} | {r['reference']['acc_pi_6']['value']:.3f} | "
             f"{r['variant']['acc_pi_6']['value']:.3f} | {symmetry_plan.difference_cell(a)} | "
-            + ", ".join(f"{v:+.3f}" for v in a["per_seed"])
-            + f" | {m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
+            f"{symmetry_plan.per_seed_cell(a)} | "
+            f"{m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
     return "\n".join(lines) + "\n"
 
 
@@ -129,6 +129,6 @@ def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
         for style, r in styles.items():
             objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
             lines.append(f"| {split} | {style} | {r['n']}{objects} | {cell(r['acc_pi_6'])} | "
-                         + ", ".join(f"{v:+.3f}" for v in r["acc_pi_6"]["per_seed"])
-                         + f" | {cell(r['acc_pi_6_symmetry_aware'])} |")
+                         f"{symmetry_plan.per_seed_cell(r['acc_pi_6'])} | "
+                         f"{cell(r['acc_pi_6_symmetry_aware'])} |")
     return "\n".join(lines) + "\n"
