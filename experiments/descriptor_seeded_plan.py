@@ -7,7 +7,8 @@ initialisation and evaluation pairs), and every run must have scored the same im
 split and statistic (PCK at each threshold, keypoint identity): each setting's mean over
 seeds and the mean paired difference, with a two-level bootstrap over seeds and the objects
 (``bootstrap.seeded_rate_difference``); on each shifted split also the ratio to the
-in-family split, and how much it moved (``bootstrap.seeded_rate_ratio_difference``).
+in-family split, and how much it moved (``bootstrap.seeded_rate_ratio_difference``). On a
+synthetic set, ``compare_by_style`` gives the same per model style (office, stool, ...).
 """
 
 from __future__ import annotations
@@ -19,8 +20,12 @@ import numpy as np
 
 from experiments import symmetry_plan
 from mvkp_jax import bootstrap
+from mvkp_jax.data import sources, synthetic_format
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
-from mvkp_jax.workdir import descriptor_report_dir
+from mvkp_jax.shapes import get_family
+from mvkp_jax.workdir import descriptor_report_dir, load_config
+
+BY_STYLE_STATISTICS = ("pck_8", "keypoint_identity")
 
 # statistic -> (hits, counts) in a descriptor report's per-image arrays
 STATISTICS = {"pck_4": ("pck_4_hits", "pck_count"), "pck_8": ("pck_8_hits", "pck_count"),
@@ -114,4 +119,57 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
             lines.append(f"| {split} | {r['n']}{objects} | {stat} | {d['b']:.3f} | "
                          f"{d['a']:.3f} | {cell(d)} | {symmetry_plan.per_seed_cell(d)} | "
                          f"{ratios} | {'' if ratio is None else cell(ratio)} |")
+    return "\n".join(lines) + "\n"
+
+
+def image_styles(workdir: str, split: str, instances: np.ndarray) -> np.ndarray:
+    """(B,) the model style of each scored image, from the workdir's synthetic set."""
+    config = load_config(workdir)
+    data = synthetic_format.load_synthetic(sources.synthetic_root(config, workdir), split)
+    params = data.meta["instance_params"]
+    family = get_family(config.category)
+    return np.array([family.style_of(params[int(i)]) for i in instances])
+
+
+def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
+                     num_resamples: int = 2000) -> dict[str, dict[str, dict[str, Any]]]:
+    """{split: {style: {"n", "n_objects", statistic: ``bootstrap.seeded_rate_difference``
+    (a: the variant)}}} for ``BY_STYLE_STATISTICS`` on each split's images of each style.
+    {} when a run is on real data or its reports lack object ids."""
+    runs = [*reference, *variant]
+    if any(load_config(w).data.source != "synthetic" for w in runs):
+        return {}
+    k = len(reference)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for split in shared_splits(runs):
+        arrays, instances = split_arrays([*variant, *reference], split)
+        if instances is None:
+            return {}
+        styles = image_styles(runs[0], split, instances)
+        out[split] = {}
+        for style in np.unique(styles):
+            m = styles == style
+            entry: dict[str, Any] = {"n": int(m.sum()),
+                                     "n_objects": int(np.unique(instances[m]).size)}
+            for stat in BY_STYLE_STATISTICS:
+                hits, counts = (arrays[name][:, m] for name in STATISTICS[stat])
+                entry[stat] = bootstrap.seeded_rate_difference(
+                    hits[:k], counts[:k], hits[k:], counts[k:], groups=instances[m],
+                    num_resamples=num_resamples)
+            out[split][str(style)] = entry
+    return out
+
+
+def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Markdown: ``compare_by_style``, a row per split, style and statistic."""
+    cell = symmetry_plan.difference_cell
+    lines = ["| split | style | n (objects) | statistic | reference | variant | variant minus "
+             "reference | per seed |", "|---|---|---:|---|---:|---:|---:|---:|"]
+    for split, styles in by_style.items():
+        for style, r in styles.items():
+            for stat in BY_STYLE_STATISTICS:
+                d = r[stat]
+                lines.append(f"| {split} | {style} | {r['n']} ({r['n_objects']}) | {stat} | "
+                             f"{d['b']:.3f} | {d['a']:.3f} | {cell(d)} | "
+                             f"{symmetry_plan.per_seed_cell(d)} |")
     return "\n".join(lines) + "\n"

@@ -62,15 +62,22 @@ def main(argv):
 
 
 def _compare_descriptors(outputs) -> None:
+    plan = descriptor_seeded_plan
     try:
-        results = descriptor_seeded_plan.compare(_REFERENCE.value, _VARIANT.value)
+        results = plan.compare(_REFERENCE.value, _VARIANT.value)
+        try:
+            by_style = plan.compare_by_style(_REFERENCE.value, _VARIANT.value)
+        except FileNotFoundError as err:  # the reports outlived their synthetic set
+            logging.warning("no by-style table: %s", err)
+            by_style = {}
     except (ValueError, FileNotFoundError) as err:
         raise app.UsageError(str(err)) from err
+    table = plan.format_table(results, _REFERENCE.value, _VARIANT.value)
+    if by_style:
+        table += "\nBy model style (synthetic sets):\n\n" + plan.format_style_table(by_style)
     cli.write_table(outputs, {"reference": _REFERENCE.value, "variant": _VARIANT.value,
-                              "stage": "descriptor", "splits": results},
-                    "Seeded stage-1 comparison: variant minus reference",
-                    descriptor_seeded_plan.format_table(results, _REFERENCE.value,
-                                                        _VARIANT.value))
+                              "stage": "descriptor", "splits": results, "by_style": by_style},
+                    "Seeded stage-1 comparison: variant minus reference", table)
 
 
 if __name__ == "__main__":

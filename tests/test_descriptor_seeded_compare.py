@@ -139,3 +139,25 @@ def test_cli_stage_descriptor_writes_the_table(stage1_runs, tmp_path):
     saved = json.loads(out.with_suffix(".json").read_text())
     assert saved["stage"] == "descriptor" and set(saved["splits"]) == {"test", "test_ood"}
     assert "keypoint_identity" in out.read_text()
+    assert saved["by_style"] == {}  # no synthetic set behind these reports (warned)
+
+
+def test_by_style_is_the_seeded_rate_difference_on_each_style(stage1_runs, monkeypatch):
+    reference, variant, hits, more, counts, instance = stage1_runs
+    style_of = np.array(["office", "stool"])[np.arange(12) % 2]  # by instance id
+    monkeypatch.setattr(descriptor_seeded_plan, "image_styles",
+                        lambda w, split, ids: style_of[ids])
+    got = descriptor_seeded_plan.compare_by_style(reference, variant, num_resamples=200)
+    assert set(got) == {"test", "test_ood"} and list(got["test_ood"]) == ["office", "stool"]
+    for split in got:
+        for style in ("office", "stool"):
+            m = style_of[instance[split]] == style
+            r = got[split][style]
+            assert (r["n"], r["n_objects"]) == (m.sum(), np.unique(instance[split][m]).size)
+            want = bootstrap.seeded_rate_difference(
+                more[split][:, m], counts[split][:, m], hits[split][:, m], counts[split][:, m],
+                groups=instance[split][m], num_resamples=200)
+            for key in ("difference", "low", "high", "a", "b"):
+                assert r["pck_8"][key] == pytest.approx(want[key])
+    assert "| test_ood | stool | 16 (4) | pck_8 |" in descriptor_seeded_plan.format_style_table(
+        got)
