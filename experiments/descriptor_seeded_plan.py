@@ -134,16 +134,19 @@ def image_styles(workdir: str, split: str, instances: np.ndarray) -> np.ndarray:
 def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
                      num_resamples: int = 2000) -> dict[str, dict[str, dict[str, Any]]]:
     """{split: {style: {"n", "n_objects", statistic: ``bootstrap.seeded_rate_difference``
-    (a: the variant)}}} for ``BY_STYLE_STATISTICS`` on each split's images of each style.
-    {} when a run is on real data or its reports lack object ids."""
+    (a: the variant), statistic + "_ratio": {"reference", "variant"}: each setting's
+    ``bootstrap.seeded_rate_ratio`` of the style's images to the whole in-family split}}}
+    for ``BY_STYLE_STATISTICS``. {} when a run is on real data or its reports lack object
+    ids."""
     runs = [*reference, *variant]
     if any(load_config(w).data.source != "synthetic" for w in runs):
         return {}
     k = len(reference)
     out: dict[str, dict[str, dict[str, Any]]] = {}
+    base, base_groups = split_arrays([*variant, *reference], "test")
     for split in shared_splits(runs):
         arrays, instances = split_arrays([*variant, *reference], split)
-        if instances is None:
+        if instances is None or base_groups is None:
             return {}
         styles = image_styles(runs[0], split, instances)
         out[split] = {}
@@ -156,6 +159,13 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
                 entry[stat] = bootstrap.seeded_rate_difference(
                     hits[:k], counts[:k], hits[k:], counts[k:], groups=instances[m],
                     num_resamples=num_resamples)
+                base_hits, base_counts = (base[name] for name in STATISTICS[stat])
+                entry[f"{stat}_ratio"] = {
+                    arm: bootstrap.seeded_rate_ratio(
+                        hits[rows], counts[rows], base_hits[rows], base_counts[rows],
+                        groups_shifted=instances[m], groups_base=base_groups,
+                        num_resamples=num_resamples)
+                    for arm, rows in (("variant", slice(0, k)), ("reference", slice(k, None)))}
             out[split][str(style)] = entry
     return out
 
@@ -163,13 +173,19 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``, a row per split, style and statistic."""
     cell = symmetry_plan.difference_cell
+
+    def ratio_cell(d):
+        return f"{d['value']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
+
     lines = ["| split | style | n (objects) | statistic | reference | variant | variant minus "
-             "reference | per seed |", "|---|---|---:|---|---:|---:|---:|---:|"]
+             "reference | per seed | ratio to all in-family, reference | variant |",
+             "|---|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     for split, styles in by_style.items():
         for style, r in styles.items():
             for stat in BY_STYLE_STATISTICS:
-                d = r[stat]
+                d, ratio = r[stat], r[f"{stat}_ratio"]
                 lines.append(f"| {split} | {style} | {r['n']} ({r['n_objects']}) | {stat} | "
                              f"{d['b']:.3f} | {d['a']:.3f} | {cell(d)} | "
-                             f"{symmetry_plan.per_seed_cell(d)} |")
+                             f"{symmetry_plan.per_seed_cell(d)} | "
+                             f"{ratio_cell(ratio['reference'])} | {ratio_cell(ratio['variant'])} |")
     return "\n".join(lines) + "\n"

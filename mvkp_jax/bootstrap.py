@@ -564,15 +564,64 @@ def seeded_rate_difference(hits_a: ArrayLike, counts_a: ArrayLike, hits_b: Array
             "a": float(rate_a.mean()), "b": float(rate_b.mean())}
 
 
+def _two_split_interval(value, s_count: int, ids_shifted: np.ndarray | None, n_shifted: int,
+                        ids_base: np.ndarray | None, n_base: int, *, level: float,
+                        num_resamples: int, seed: int) -> tuple[float, float]:
+    """Percentile interval of ``value(rows (S, 1), cols_shifted (1, L), cols_base (1, L'))``
+    when seeds and, independently, the shifted and the base images (whole groups where
+    grouped) are resampled; NaN where a grouped set holds one group."""
+    if _one_group(ids_shifted, ids_base):
+        return _UNDEFINED
+    draw_s, draw_b = _column_sampler(n_shifted, ids_shifted), _column_sampler(n_base, ids_base)
+    rng = np.random.default_rng(seed)
+    draws = [value(rng.integers(0, s_count, s_count)[:, None], draw_s(rng), draw_b(rng))
+             for _ in range(num_resamples)]
+    tail = (1.0 - level) / 2.0
+    low, high = np.nanquantile(draws, [tail, 1.0 - tail])
+    return float(low), float(high)
+
+
+def seeded_rate_ratio(shifted_hits: ArrayLike, shifted_counts: ArrayLike, base_hits: ArrayLike,
+                      base_counts: ArrayLike, *, groups_shifted: ArrayLike | None = None,
+                      groups_base: ArrayLike | None = None, level: float = 0.95,
+                      num_resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """The fraction of its base rate one setting keeps on a shifted test set, over seeds.
+
+    Per seed, ratio = pooled rate on the shifted images / pooled rate on the base images.
+    Each resample draws seeds, and independently the shifted and the base images (whole
+    objects where grouped), since the two sets differ.
+
+    Args:
+      shifted_hits, shifted_counts: (S, B_shifted); base_hits, base_counts: (S, B_base).
+    Returns:
+      {"value" (mean over seeds), "low", "high", "per_seed", "seed_sd"}.
+    """
+    sh, sc = _seeded_rates("shifted", shifted_hits, shifted_counts)
+    bh, bc = _seeded_rates("base", base_hits, base_counts)
+    if sh.shape[0] != bh.shape[0]:
+        raise ValueError(f"shifted and base must hold the same seeds; got {sh.shape[0]} and "
+                         f"{bh.shape[0]}")
+
+    def ratio(r, cs, cb):
+        return _pooled(sh, sc, r, cs) / _pooled(bh, bc, r, cb)
+
+    ids_s = _group_ids("groups_shifted", groups_shifted, sh.shape[1])
+    ids_b = _group_ids("groups_base", groups_base, bh.shape[1])
+    per_seed = ratio(np.arange(sh.shape[0])[:, None], np.arange(sh.shape[1])[None, :],
+                     np.arange(bh.shape[1])[None, :])
+    low, high = _two_split_interval(lambda r, cs, cb: np.mean(ratio(r, cs, cb)), sh.shape[0],
+                                    ids_s, sh.shape[1], ids_b, bh.shape[1], level=level,
+                                    num_resamples=num_resamples, seed=seed)
+    return _over_seeds("value", per_seed, low, high)
+
+
 def seeded_rate_ratio_difference(shifted: tuple[ArrayLike, ...], base: tuple[ArrayLike, ...],
                                  *, groups_shifted: ArrayLike | None = None,
                                  groups_base: ArrayLike | None = None, level: float = 0.95,
                                  num_resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
-    """How much more of its base rate A keeps on a shifted test set than B, over seeds.
-
-    Per seed, ratio = rate on the shifted images / rate on the base images; the result is the
-    mean over seeds of ratio(A) - ratio(B). Each resample draws seeds, and independently the
-    shifted and the base images (whole objects where grouped), since the two sets differ.
+    """How much more of its base rate A keeps on a shifted test set than B, over seeds: the
+    mean over seeds of ``seeded_rate_ratio``'s per-seed ratio of A minus that of B, with the
+    same resampling (both settings on the same draws).
 
     Args:
       shifted, base: (hits_a, counts_a, hits_b, counts_b), each (S, B_shifted) or (S, B_base).
@@ -590,23 +639,17 @@ def seeded_rate_ratio_difference(shifted: tuple[ArrayLike, ...], base: tuple[Arr
         return (_pooled(sa, sca, r, cs) / _pooled(ba, bca, r, cb),
                 _pooled(sb, scb, r, cs) / _pooled(bb, bcb, r, cb))
 
-    s_count = sa.shape[0]
+    def difference(r, cs, cb):
+        a, b = ratios(r, cs, cb)
+        return np.mean(a - b)
+
     ids_s = _group_ids("groups_shifted", groups_shifted, sa.shape[1])
     ids_b = _group_ids("groups_base", groups_base, ba.shape[1])
-    all_rows = np.arange(s_count)[:, None]
-    ra, rb = ratios(all_rows, np.arange(sa.shape[1])[None, :], np.arange(ba.shape[1])[None, :])
-    if _one_group(ids_s, ids_b):
-        low = high = float("nan")
-    else:
-        draw_s, draw_b = _column_sampler(sa.shape[1], ids_s), _column_sampler(ba.shape[1], ids_b)
-        rng = np.random.default_rng(seed)
-        draws = []
-        for _ in range(num_resamples):
-            rows = rng.integers(0, s_count, s_count)[:, None]
-            a, b = ratios(rows, draw_s(rng), draw_b(rng))
-            draws.append(np.mean(a - b))
-        tail = (1.0 - level) / 2.0
-        low, high = (float(v) for v in np.nanquantile(draws, [tail, 1.0 - tail]))
+    ra, rb = ratios(np.arange(sa.shape[0])[:, None], np.arange(sa.shape[1])[None, :],
+                    np.arange(ba.shape[1])[None, :])
+    low, high = _two_split_interval(difference, sa.shape[0], ids_s, sa.shape[1], ids_b,
+                                    ba.shape[1], level=level, num_resamples=num_resamples,
+                                    seed=seed)
     return {**_over_seeds("difference", ra - rb, low, high),
             "a": float(ra.mean()), "b": float(rb.mean())}
 

@@ -159,5 +159,27 @@ def test_by_style_is_the_seeded_rate_difference_on_each_style(stage1_runs, monke
                 groups=instance[split][m], num_resamples=200)
             for key in ("difference", "low", "high", "a", "b"):
                 assert r["pck_8"][key] == pytest.approx(want[key])
+            for arm, h in (("reference", hits), ("variant", more)):
+                ratio = r["pck_8_ratio"][arm]
+                want = ((h[split][:, m].sum(1) / counts[split][:, m].sum(1))
+                        / (h["test"].sum(1) / counts["test"].sum(1)))
+                np.testing.assert_allclose(ratio["per_seed"], want)
+                assert ratio["low"] < ratio["value"] < ratio["high"]
     assert "| test_ood | stool | 16 (4) | pck_8 |" in descriptor_seeded_plan.format_style_table(
         got)
+
+
+def test_seeded_rate_ratio_of_a_copy_is_one_and_one_object_has_no_interval():
+    rng = np.random.default_rng(4)
+    c, h = _counts(rng, 3, 20)
+    groups = np.repeat(np.arange(5), 4)
+    same = bootstrap.seeded_rate_ratio(h, c, h, c, groups_shifted=groups, groups_base=groups,
+                                       num_resamples=200)
+    assert same["value"] == pytest.approx(1.0) and same["low"] <= 1.0 <= same["high"]
+    half = bootstrap.seeded_rate_ratio(h // 2, c, h, c, num_resamples=200)
+    np.testing.assert_allclose(half["per_seed"], (h // 2).sum(1) / h.sum(1))
+    one = bootstrap.seeded_rate_ratio(h, c, h, c, groups_shifted=np.zeros(20, int),
+                                      groups_base=groups, num_resamples=50)
+    assert np.isnan(one["low"]) and np.isnan(one["high"])
+    with pytest.raises(ValueError, match="same seeds"):
+        bootstrap.seeded_rate_ratio(h[:2], c[:2], h, c)
