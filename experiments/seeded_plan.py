@@ -17,6 +17,7 @@ import numpy as np
 
 from experiments import symmetry_plan
 from mvkp_jax import bootstrap, scoring
+from mvkp_jax.calibration import THRESHOLD_DEG
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
 from mvkp_jax.workdir import load_config, load_predictions, predictions_path
 
@@ -91,9 +92,11 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
     """Per split and per model style of a synthetic set, the paired variant-minus-reference
     Acc_pi/6 over seeds, plain and up to each model's symmetry (``symmetry_plan``):
     {split: {style: {"n", "n_objects", "acc_pi_6", "acc_pi_6_symmetry_aware"
-    (``bootstrap.seeded_difference``'s "acc_pi_6")}}}, with the style "all" for the whole
-    split. {} when a run is on real data (no styles). Raises ValueError when the runs scored
-    other images."""
+    (``bootstrap.seeded_difference``'s "acc_pi_6"), and "ratio", "ratio_symmetry_aware":
+    {"reference", "variant"}: each setting's Acc_pi/6 on the style's images over its Acc_pi/6
+    on the whole in-family split (``bootstrap.seeded_rate_ratio``)}}}, with the style "all"
+    for the whole split. {} when a run is on real data (no styles). Raises ValueError when
+    the runs scored other images."""
     runs = [*reference, *variant]
     if any(load_config(w).data.source != "synthetic" for w in runs):
         return {}
@@ -111,24 +114,51 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
             groups = None if first.instances is None else first.instances[mask]
             entry = {"n": int(mask.sum()),
                      "n_objects": None if groups is None else int(np.unique(groups).size)}
-            for key, kind in (("acc_pi_6", "plain"), ("acc_pi_6_symmetry_aware", "symmetric")):
+            for key, kind, ratio_key in (("acc_pi_6", "plain", "ratio"),
+                                         ("acc_pi_6_symmetry_aware", "symmetric",
+                                          "ratio_symmetry_aware")):
                 e = np.stack([getattr(errors[split], kind)[mask] for errors in scored])
                 entry[key] = bootstrap.seeded_difference(
                     e[len(reference):], e[:len(reference)], groups=groups,
                     num_resamples=num_resamples)["acc_pi_6"]
+                if "test" in scored[0]:
+                    entry[ratio_key] = _style_ratios(e, scored, kind, len(reference), groups,
+                                                     num_resamples)
             out[split][style] = entry
     return out
+
+
+def _style_ratios(errors: np.ndarray, scored: list, kind: str, k: int,
+                  groups: np.ndarray | None, num_resamples: int) -> dict[str, dict[str, Any]]:
+    """Each setting's Acc_pi/6 on a style's images (errors (S_ref + S_var, B)) over its
+    Acc_pi/6 on the whole in-family split, as a rate ratio over seeds."""
+    base = np.stack([getattr(e["test"], kind) for e in scored])
+    hits, base_hits = (errors < THRESHOLD_DEG), (base < THRESHOLD_DEG)
+    return {arm: bootstrap.seeded_rate_ratio(
+                hits[rows], np.ones_like(hits[rows]), base_hits[rows],
+                np.ones_like(base_hits[rows]), groups_shifted=groups,
+                groups_base=scored[0]["test"].instances, num_resamples=num_resamples)
+            for arm, rows in (("reference", slice(0, k)), ("variant", slice(k, None)))}
 
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``'s differences, a row per split and style."""
     cell = symmetry_plan.difference_cell
+
+    def ratios(r, key):
+        if key not in r:
+            return "n/a"
+        return " / ".join(f"{r[key][arm]['value']:.3f} [{r[key][arm]['low']:.3f}, "
+                          f"{r[key][arm]['high']:.3f}]" for arm in ("reference", "variant"))
+
     lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
-             "up to symmetry |", "|---|---|---:|---:|---:|---:|"]
+             "up to symmetry | ratio to all in-family, reference / variant | up to "
+             "symmetry |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for split, styles in by_style.items():
         for style, r in styles.items():
             objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
             lines.append(f"| {split} | {style} | {r['n']}{objects} | {cell(r['acc_pi_6'])} | "
                          f"{symmetry_plan.per_seed_cell(r['acc_pi_6'])} | "
-                         f"{cell(r['acc_pi_6_symmetry_aware'])} |")
+                         f"{cell(r['acc_pi_6_symmetry_aware'])} | {ratios(r, 'ratio')} | "
+                         f"{ratios(r, 'ratio_symmetry_aware')} |")
     return "\n".join(lines) + "\n"

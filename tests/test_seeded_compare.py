@@ -113,6 +113,23 @@ def test_by_style_is_the_seeded_difference_on_each_style(monkeypatch):
             assert r[key]["difference"] == pytest.approx(want["difference"])
             assert (r[key]["low"], r[key]["high"]) == pytest.approx((want["low"], want["high"]))
     assert "| test_ood | stool | 24 (6) |" in seeded_plan.format_style_table(got)
+    assert "ratio" not in got["test_ood"]["stool"]  # no in-family split to divide by
+
+    # With the in-family split, each style's Acc_pi/6 ratio to it, per setting and seed.
+    base = rng.uniform(0, 90, (4, 40))
+    base_instance, base_true = np.repeat(np.arange(10), 4), rng.uniform(0, 360, (40, 3))
+    with_test = {w: {**v, "test": symmetry_plan.SplitErrors(
+        base[r], base[r], base_true, None, base_instance,
+        np.array(["standard"] * 40))} for r, (w, v) in enumerate(scored.items())}
+    monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, with_test[w]))
+    got = seeded_plan.compare_by_style(["run0", "run1"], ["run2", "run3"], num_resamples=200)
+    stool = styles == "stool"
+    for arm, rows in (("reference", slice(0, 2)), ("variant", slice(2, 4))):
+        ratio = got["test_ood"]["stool"]["ratio"][arm]
+        want = (plain[rows][:, stool] < 30).mean(1) / (base[rows] < 30).mean(1)
+        np.testing.assert_allclose(ratio["per_seed"], want)
+        assert ratio["low"] <= ratio["value"] <= ratio["high"]
+    assert got["test"]["all"]["ratio"]["variant"]["value"] == pytest.approx(1.0)
     shifted = {**scored, "run3": {"test_ood": symmetry_plan.SplitErrors(
         plain[3], symmetric[3], true[::-1], None, instance, styles)}}
     monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, shifted[w]))
