@@ -92,7 +92,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.model.pose.dropout = 0.5
     # Stage-2 training zeroes a part's maps (legs, seat or back, all views) per example with
     # this probability (``correspondence.drop_keypoint_groups``). 0.2 on ``quick``, 5 seeds:
-    # held-out styles +0.006 [-0.028, +0.037] (RESULTS.md, "Part dropout in stage 2").
+    # held-out styles +0.006 [-0.028, +0.037]; 0.4: +0.009 [-0.024, +0.043] (RESULTS.md, "Part
+    # dropout in stage 2", "Part dropout 0.4 with five seeds").
     c.model.pose.part_dropout = 0.0
     c.model.pose.bins = (360, 90, 50)
 
