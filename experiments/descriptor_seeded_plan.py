@@ -77,6 +77,7 @@ def compare(reference: Sequence[str], variant: Sequence[str], *, num_resamples: 
                          "`experiments.evaluate --stage=descriptor` on it first")
     k = len(reference)
     loaded = {s: split_arrays([*variant, *reference], s) for s in splits}
+    base, base_groups = loaded["test"]
     out = {}
     for split, (arrays, groups) in loaded.items():
         entry: dict[str, Any] = {
@@ -85,7 +86,6 @@ def compare(reference: Sequence[str], variant: Sequence[str], *, num_resamples: 
             "difference": {}}
         if split != "test":
             entry["ratio"] = {}
-        base, base_groups = loaded["test"]
         for stat, (hits, counts) in STATISTICS.items():
             this = (arrays[hits][:k], arrays[counts][:k], arrays[hits][k:], arrays[counts][k:])
             entry["difference"][stat] = bootstrap.seeded_rate_difference(
@@ -143,9 +143,10 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
         return {}
     k = len(reference)
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    base, base_groups = split_arrays([*variant, *reference], "test")
-    for split in shared_splits(runs):
-        arrays, instances = split_arrays([*variant, *reference], split)
+    loaded = {s: split_arrays([*variant, *reference], s) for s in shared_splits(runs)}
+    base, base_groups = (loaded["test"] if "test" in loaded
+                         else split_arrays([*variant, *reference], "test"))
+    for split, (arrays, instances) in loaded.items():
         if instances is None or base_groups is None:
             return {}
         styles = image_styles(runs[0], split, instances)
@@ -172,11 +173,7 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``, a row per split, style and statistic."""
-    cell = symmetry_plan.difference_cell
-
-    def ratio_cell(d):
-        return f"{d['value']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
-
+    cell, ratio_cell = symmetry_plan.difference_cell, symmetry_plan.value_cell
     lines = ["| split | style | n (objects) | statistic | reference | variant | variant minus "
              "reference | per seed | ratio to all in-family, reference | variant |",
              "|---|---|---:|---|---:|---:|---:|---:|---:|---:|"]

@@ -148,8 +148,8 @@ def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     def ratios(r, key):
         if key not in r:
             return "n/a"
-        return " / ".join(f"{r[key][arm]['value']:.3f} [{r[key][arm]['low']:.3f}, "
-                          f"{r[key][arm]['high']:.3f}]" for arm in ("reference", "variant"))
+        return " / ".join(symmetry_plan.value_cell(r[key][arm])
+                          for arm in ("reference", "variant"))
 
     lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
              "up to symmetry | ratio to all in-family, reference / variant | up to "

@@ -174,6 +174,11 @@ def difference_cell(d: dict[str, Any] | None) -> str:
     return f"{d['difference']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
 
 
+def value_cell(d: dict[str, Any]) -> str:
+    """A bootstrap estimate as "0.812 [0.790, 0.834]"."""
+    return f"{d['value']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
+
+
 def per_seed_cell(d: dict[str, Any]) -> str:
     """A seeded difference's per-seed values as "+0.012, -0.004, ..."."""
     return ", ".join(f"{v:+.3f}" for v in d["per_seed"])
