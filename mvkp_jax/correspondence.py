@@ -381,6 +381,19 @@ def _softmax_shift(logits: jax.Array, temperature: float) -> jax.Array | float:
     return jnp.max(logits, axis=1, keepdims=True)
 
 
+def group_membership(groups: tuple[tuple[int, ...], ...], num_keypoints: int) -> np.ndarray:
+    """(G, N) float32, 1 where keypoint n is in group g; ``ValueError`` unless there is at
+    least one group and each is a non-empty set of indices in [0, N)."""
+    n = num_keypoints
+    if not groups or any(not g or min(g) < 0 or max(g) >= n for g in groups):
+        raise ValueError(f"groups must be non-empty groups of keypoint indices in [0, {n}); "
+                         f"got {groups}")
+    member = np.zeros((len(groups), n), np.float32)
+    for g, keypoints in enumerate(groups):
+        member[g, list(keypoints)] = 1.0
+    return member
+
+
 def drop_keypoint_groups(key: jax.Array, maps: jax.Array,
                          groups: tuple[tuple[int, ...], ...], *, num_views: int,
                          prob: float) -> jax.Array:
@@ -408,13 +421,7 @@ def drop_keypoint_groups(key: jax.Array, maps: jax.Array,
     if num_views < 1 or maps.shape[-1] % num_views:
         raise ValueError(f"maps' {maps.shape[-1]} channels are not num_views={num_views} "
                          "blocks of N keypoints")
-    n = maps.shape[-1] // num_views
-    if not groups or any(not g or min(g) < 0 or max(g) >= n for g in groups):
-        raise ValueError(f"groups must be non-empty groups of keypoint indices in [0, {n}); "
-                         f"got {groups}")
-    member = np.zeros((len(groups), n), np.float32)          # (G, N)
-    for g, keypoints in enumerate(groups):
-        member[g, list(keypoints)] = 1.0
+    member = group_membership(groups, maps.shape[-1] // num_views)           # (G, N)
     dropped = jax.random.bernoulli(key, prob, (maps.shape[0], len(groups)))   # (B, G)
     dropped_keypoints = dropped.astype(jnp.float32) @ member > 0                # (B, N)
     keep = jnp.tile(~dropped_keypoints, (1, num_views))                         # (B, m*N)

@@ -46,7 +46,9 @@ def pose_model_config(config: ml_collections.ConfigDict) -> PoseModelConfig:
         pose_width=float(p.width), use_query_branch=bool(p.use_query_branch),
         dropout=float(p.dropout),
         part_dropout=float(legacy_value(config, "model.pose.part_dropout")),
-        part_groups=schema.part_groups)
+        part_groups=schema.part_groups,
+        part_shift=float(legacy_value(config, "model.pose.part_shift")),
+        keypoint_shift=float(legacy_value(config, "model.pose.keypoint_shift")))
 
 
 def baseline_config(config: ml_collections.ConfigDict) -> BaselineConfig:

@@ -11,7 +11,7 @@ import pytest
 from flax import nnx
 
 from experiments.configs import default, paper, smoke
-from mvkp_jax import correspondence, experiment, model_config
+from mvkp_jax import correspondence, experiment, layout_jitter, model_config
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.models import pose_model
 from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
@@ -47,6 +47,7 @@ def test_pose_model_config_mirrors_the_experiment_config(get_config):
     assert (typed.pose_width, typed.use_query_branch, typed.dropout) == (
         p.width, p.use_query_branch, p.dropout)
     assert typed.part_dropout == p.part_dropout
+    assert (typed.part_shift, typed.keypoint_shift) == (p.part_shift, p.keypoint_shift)
     assert typed.part_groups == get_schema(config.category).part_groups
     baseline = model_config.baseline_config(config)
     assert (baseline.encoder, baseline.bins, baseline.pose_width, baseline.dropout) == (
@@ -86,6 +87,9 @@ def test_defaults_are_the_default_experiment_config():
     ({"bins": (36, 18)}, "counts must be"),
     ({"part_dropout": 1.0, "part_groups": ((0, 1),)}, r"part_dropout must be in \[0, 1\)"),
     ({"part_dropout": 0.2}, "part_dropout > 0 needs part_groups"),
+    ({"part_shift": 0.1}, "part_shift > 0 needs part_groups"),
+    ({"part_shift": 0.6, "part_groups": ((0, 1),)}, r"part_shift must be in \[0, 0.5\]"),
+    ({"keypoint_shift": -0.1}, r"keypoint_shift must be in \[0, 0.5\]"),
 ])
 def test_pose_model_config_refuses(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -137,6 +141,45 @@ def test_part_dropout_acts_in_training_only_and_as_drop_keypoint_groups():
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="key is required"):
         model.pose_logits(query, templates, train=True)
+
+
+def test_layout_jitter_acts_in_training_only_after_part_dropout():
+    config = smoke.get_config()
+    config.model.pose.part_dropout = 0.5
+    config.model.pose.part_shift, config.model.pose.keypoint_shift = 0.1, 0.05
+    typed = model_config.pose_model_config(config)
+    model = CorrespondencePoseModel(typed, rngs=nnx.Rngs(0))
+    plain = CorrespondencePoseModel(dataclasses.replace(typed, part_dropout=0.0,
+                                                        part_shift=0.0, keypoint_shift=0.0),
+                                    rngs=nnx.Rngs(0))
+    s, d = typed.image_size, typed.encoder.descriptor_dim
+    side = DescriptorEncoder.output_size(s)
+    query = correspondence.l2_normalize(jax.random.normal(jax.random.key(0), (3, side, side, d)))
+    templates = correspondence.l2_normalize(jax.random.normal(jax.random.key(1), (
+        typed.num_views, typed.num_keypoints, d)))
+    for name, logits in model.pose_logits(query, templates).items():     # inference: off
+        np.testing.assert_array_equal(logits, plain.pose_logits(query, templates)[name])
+    k_parts, rest = jax.random.split(jax.random.key(2))
+    k_layout, k_net = jax.random.split(rest)
+    maps = correspondence.drop_keypoint_groups(
+        k_parts, plain.correspondence_maps(query, templates), typed.part_groups,
+        num_views=typed.num_views, prob=0.5)
+    maps = layout_jitter.jitter_layout(k_layout, maps, typed.part_groups,
+                                       num_views=typed.num_views, part_shift=0.1,
+                                       keypoint_shift=0.05)
+    expected = plain.pose_net(maps, query, train=True, key=k_net)
+    got = model.pose_logits(query, templates, train=True, key=jax.random.key(2))
+    for name in expected:
+        np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="key is required"):
+        model.pose_logits(query, templates, train=True)
+
+
+def test_configs_without_the_layout_jitter_read_it_as_off():
+    config = smoke.get_config()
+    del config.model.pose["part_shift"], config.model.pose["keypoint_shift"]
+    typed = model_config.pose_model_config(config)
+    assert (typed.part_shift, typed.keypoint_shift) == (0.0, 0.0)
 
 
 def test_parameter_tree_names_are_the_checkpoint_layout():

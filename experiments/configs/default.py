@@ -95,6 +95,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # held-out styles +0.006 [-0.028, +0.037]; 0.4: +0.009 [-0.024, +0.043] (RESULTS.md, "Part
     # dropout in stage 2", "Part dropout 0.4 with five seeds").
     c.model.pose.part_dropout = 0.0
+    # Stage-2 training moves each part's maps (all views alike) by up to part_shift of the map
+    # side per axis, and each keypoint's by up to keypoint_shift more (``layout_jitter``): a
+    # query layout unlike the training chairs'. 0, 0: off, as in every run before session 22.
+    c.model.pose.part_shift = 0.0
+    c.model.pose.keypoint_shift = 0.0
     c.model.pose.bins = (360, 90, 50)
 
     c.descriptor = ml_collections.ConfigDict()

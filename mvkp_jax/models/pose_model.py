@@ -19,7 +19,7 @@ import dataclasses
 import jax
 from flax import nnx
 
-from mvkp_jax import correspondence
+from mvkp_jax import correspondence, layout_jitter
 from mvkp_jax.geometry import PoseBins, make_pose_bins
 from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
 from mvkp_jax.models.pose_net import PoseNetwork
@@ -42,6 +42,9 @@ class PoseModelConfig:
         (the schema's ``part_groups``) has its correspondence maps zeroed in every view
         with probability ``part_dropout``, per example
         (``correspondence.drop_keypoint_groups``); 0: off.
+      part_shift, keypoint_shift: in training, each part group's maps (all views alike) move
+        by a random offset up to ``part_shift`` of the map side per axis, and each keypoint's
+        by up to ``keypoint_shift`` more (``layout_jitter.jitter_layout``); 0, 0: off.
     """
 
     num_keypoints: int
@@ -56,8 +59,13 @@ class PoseModelConfig:
     dropout: float = 0.5
     part_dropout: float = 0.0
     part_groups: tuple[tuple[int, ...], ...] = ()
+    part_shift: float = 0.0
+    keypoint_shift: float = 0.0
 
     def __post_init__(self) -> None:
+        layout_jitter.check_layout_jitter(self.part_shift, self.keypoint_shift)
+        if self.part_shift > 0 and not self.part_groups:
+            raise ValueError("part_shift > 0 needs part_groups (the keypoint groups to move)")
         if not 0.0 <= self.part_dropout < 1.0:
             raise ValueError(f"part_dropout must be in [0, 1); got {self.part_dropout}")
         if self.part_dropout > 0 and not self.part_groups:
@@ -152,7 +160,8 @@ class CorrespondencePoseModel(nnx.Module):
                     key: jax.Array | None = None) -> dict[str, jax.Array]:
         """Descriptor maps (B, h, w, d) and template descriptors (m, N, d) -> logits. With
         ``train`` and ``config.part_dropout`` > 0, whole keypoint groups' maps are zeroed per
-        example first, drawn from ``key``."""
+        example first, drawn from ``key``; with ``part_shift`` or ``keypoint_shift`` > 0, the
+        maps' layout is then jittered (``layout_jitter``)."""
         expected = (self.num_views, self.num_keypoints, query_desc.shape[-1])
         if template_desc.shape != expected:
             raise ValueError(f"template_desc must be {expected} (views, keypoints, d); got "
@@ -166,8 +175,20 @@ class CorrespondencePoseModel(nnx.Module):
             maps = correspondence.drop_keypoint_groups(
                 k_parts, maps, self.config.part_groups, num_views=self.num_views,
                 prob=self.config.part_dropout)
+        if train and self.jitters_layout:
+            if key is None:
+                raise ValueError("key is required when train=True and part_shift or "
+                                 "keypoint_shift > 0")
+            k_layout, key = jax.random.split(key)  # only here, as for part dropout
+            maps = layout_jitter.jitter_layout(
+                k_layout, maps, self.config.part_groups, num_views=self.num_views,
+                part_shift=self.config.part_shift, keypoint_shift=self.config.keypoint_shift)
         query = query_desc if self.pose_net.use_query_branch else None
         return self.pose_net(maps, query, train=train, key=key)
+
+    @property
+    def jitters_layout(self) -> bool:
+        return self.config.part_shift > 0 or self.config.keypoint_shift > 0
 
     def correspondence_maps(self, query_desc: jax.Array, template_desc: jax.Array,
                             template_mask: jax.Array | None = None) -> jax.Array:
