@@ -12,6 +12,7 @@ from flax import nnx
 
 from experiments.configs import default, paper, smoke
 from mvkp_jax import correspondence, experiment, layout_jitter, model_config
+from mvkp_jax.errors import ConfigError
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.models import pose_model
 from mvkp_jax.models.encoder import DescriptorEncoder, EncoderConfig
@@ -21,6 +22,7 @@ from mvkp_jax.models.pose_model import (
     PoseModelConfig,
     ViewpointBaseline,
 )
+from mvkp_jax.train.config_checks import validate_config
 
 MODELS = Path(pose_model.__file__).parent
 
@@ -173,6 +175,20 @@ def test_layout_jitter_acts_in_training_only_after_part_dropout():
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="key is required"):
         model.pose_logits(query, templates, train=True)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("part_shift", 0.7, r"part_shift must be in \[0, 0.5\]"),
+    ("keypoint_shift", -0.1, r"keypoint_shift must be in \[0, 0.5\]"),
+    ("part_dropout", 1.0, r"part_dropout must be in \[0, 1\)"),
+])
+def test_bad_pose_model_values_stop_the_run_before_any_stage(field, value, match):
+    config = smoke.get_config()
+    config.model.pose[field] = value
+    with pytest.raises(ConfigError, match=match):
+        validate_config(config)
+    config.method = "baseline"      # the baseline has no correspondence maps to move
+    validate_config(config)
 
 
 def test_configs_without_the_layout_jitter_read_it_as_off():

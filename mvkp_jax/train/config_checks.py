@@ -90,6 +90,14 @@ def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -
         problems.append("stages='descriptor' needs method='method' (the baseline has no "
                         "descriptor stage)")
     problems = [p for p in problems if p]
+    if not problems and config.method == "method":
+        # The pose model's own checks (part dropout, layout jitter, views against bins), so
+        # that a bad stage-2 value stops the run before stage 1 trains, not after it.
+        from mvkp_jax.model_config import pose_model_config  # here: it imports the models
+        try:
+            pose_model_config(config)
+        except (ValueError, TypeError) as err:
+            problems.append(f"model.pose: {err}")
     if problems:
         raise ConfigError("invalid config: " + "; ".join(problems))
 
