@@ -97,7 +97,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.model.pose.part_dropout = 0.0
     # Stage-2 training moves each part's maps (all views alike) by up to part_shift of the map
     # side per axis, and each keypoint's by up to keypoint_shift more (``layout_jitter``): a
-    # query layout unlike the training chairs'. 0, 0: off, as in every run before session 22.
+    # query layout unlike the training chairs'. 0.1 and 0.05 on ``quick``, 5 seeds: held-out
+    # styles -0.016 [-0.047, +0.013], office chairs -0.036 [-0.087, +0.013] (RESULTS.md, "A
+    # stage-2 layout jitter"), so 0, 0: off, as in every run before session 22.
     c.model.pose.part_shift = 0.0
     c.model.pose.keypoint_shift = 0.0
     c.model.pose.bins = (360, 90, 50)
