@@ -381,6 +381,16 @@ def _softmax_shift(logits: jax.Array, temperature: float) -> jax.Array | float:
     return jnp.max(logits, axis=1, keepdims=True)
 
 
+def keypoints_per_view(maps: jax.Array, num_views: int) -> int:
+    """N of mvK maps (B, h, w, m*N); ``ValueError`` for another rank or a channel count that
+    is not ``num_views`` blocks."""
+    _check_rank("maps", maps, 4, "(B, h, w, m*N)")
+    if num_views < 1 or maps.shape[-1] % num_views:
+        raise ValueError(f"maps' {maps.shape[-1]} channels are not num_views={num_views} "
+                         "blocks of N keypoints")
+    return maps.shape[-1] // num_views
+
+
 def group_membership(groups: tuple[tuple[int, ...], ...], num_keypoints: int) -> np.ndarray:
     """(G, N) float32, 1 where keypoint n is in group g; ``ValueError`` unless there is at
     least one group and each is a non-empty set of indices in [0, N)."""
@@ -417,11 +427,7 @@ def drop_keypoint_groups(key: jax.Array, maps: jax.Array,
     """
     if not 0.0 <= prob < 1.0:
         raise ValueError(f"prob must be in [0, 1); got {prob}")
-    _check_rank("maps", maps, 4, "(B, h, w, m*N)")
-    if num_views < 1 or maps.shape[-1] % num_views:
-        raise ValueError(f"maps' {maps.shape[-1]} channels are not num_views={num_views} "
-                         "blocks of N keypoints")
-    member = group_membership(groups, maps.shape[-1] // num_views)           # (G, N)
+    member = group_membership(groups, keypoints_per_view(maps, num_views))   # (G, N)
     dropped = jax.random.bernoulli(key, prob, (maps.shape[0], len(groups)))   # (B, G)
     dropped_keypoints = dropped.astype(jnp.float32) @ member > 0                # (B, N)
     keep = jnp.tile(~dropped_keypoints, (1, num_views))                         # (B, m*N)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy import ndimage
 
-from mvkp_jax.correspondence import group_membership
+from mvkp_jax.correspondence import group_membership, keypoints_per_view
 
 
 def check_layout_jitter(part_shift: float, keypoint_shift: float) -> None:
@@ -47,8 +47,8 @@ def draw_offsets(key: jax.Array, batch: int, groups: tuple[tuple[int, ...], ...]
 def translate_maps(maps: jax.Array, offsets: jax.Array, *, num_views: int) -> jax.Array:
     """maps (B, h, w, m*N) with keypoint k's channels (``view * N + k``) moved by
     ``offsets[b, k]`` (B, N, 2) (x, y) in units of the side: out(y, x) = in(y - oy h, x - ox w)."""
-    b, h, w, channels = maps.shape
-    n = channels // num_views
+    n = keypoints_per_view(maps, num_views)
+    b, h, w, _ = maps.shape
     if offsets.shape != (b, n, 2):
         raise ValueError(f"offsets must be (B, N, 2) = {(b, n, 2)}; got {offsets.shape}")
     rows, cols = jnp.meshgrid(jnp.arange(h, dtype=jnp.float32),
@@ -69,10 +69,7 @@ def jitter_layout(key: jax.Array, maps: jax.Array, groups: tuple[tuple[int, ...]
     """mvK (B, h, w, m*N) with each part group and each keypoint moved at random
     (``draw_offsets``, ``translate_maps``); both shifts 0 returns ``maps`` unchanged."""
     check_layout_jitter(part_shift, keypoint_shift)
-    if maps.ndim != 4 or num_views < 1 or maps.shape[-1] % num_views:
-        raise ValueError(f"maps must be (B, h, w, m*N) with m = num_views = {num_views}; got "
-                         f"{maps.shape}")
-    n = maps.shape[-1] // num_views
+    n = keypoints_per_view(maps, num_views)
     group_membership(groups, n)  # refuse bad groups even when the shifts are 0
     if part_shift == 0 and keypoint_shift == 0:
         return maps

@@ -99,7 +99,7 @@ def test_jitter_is_translate_maps_of_the_drawn_offsets():
     ({"keypoint_shift": float("nan")}, r"keypoint_shift must be in \[0, 0.5\]"),
     ({"groups": ((0, 6),)}, r"keypoint indices in \[0, 6\)"),
     ({"groups": ((0, 6),), "part_shift": 0.0}, r"keypoint indices in \[0, 6\)"),
-    ({"num_views": 5}, "num_views = 5"),
+    ({"num_views": 5}, "not num_views=5 blocks"),
 ])
 def test_jitter_layout_refuses(kwargs, match):
     args = {"groups": GROUPS, "num_views": VIEWS, "part_shift": 0.1, "keypoint_shift": 0.0,
@@ -109,6 +109,8 @@ def test_jitter_layout_refuses(kwargs, match):
         lj.jitter_layout(jax.random.key(0), jnp.asarray(_maps()), groups, **args)
 
 
-def test_translate_maps_refuses_offsets_of_the_wrong_shape():
+def test_translate_maps_refuses_offsets_and_maps_of_the_wrong_shape():
     with pytest.raises(ValueError, match=r"offsets must be \(B, N, 2\)"):
         lj.translate_maps(jnp.asarray(_maps()), jnp.zeros((2, N + 1, 2)), num_views=VIEWS)
+    with pytest.raises(ValueError, match="not num_views=5 blocks"):
+        lj.translate_maps(jnp.asarray(_maps()), jnp.zeros((2, 2, 2)), num_views=5)

@@ -90,6 +90,7 @@ def test_defaults_are_the_default_experiment_config():
     ({"part_dropout": 1.0, "part_groups": ((0, 1),)}, r"part_dropout must be in \[0, 1\)"),
     ({"part_dropout": 0.2}, "part_dropout > 0 needs part_groups"),
     ({"part_shift": 0.1}, "part_shift > 0 needs part_groups"),
+    ({"keypoint_shift": 0.05}, "keypoint_shift > 0 needs part_groups"),
     ({"part_shift": 0.6, "part_groups": ((0, 1),)}, r"part_shift must be in \[0, 0.5\]"),
     ({"keypoint_shift": -0.1}, r"keypoint_shift must be in \[0, 0.5\]"),
 ])

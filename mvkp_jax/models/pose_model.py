@@ -64,8 +64,9 @@ class PoseModelConfig:
 
     def __post_init__(self) -> None:
         layout_jitter.check_layout_jitter(self.part_shift, self.keypoint_shift)
-        if self.part_shift > 0 and not self.part_groups:
-            raise ValueError("part_shift > 0 needs part_groups (the keypoint groups to move)")
+        if self.jitters_layout and not self.part_groups:
+            name = "part_shift" if self.part_shift > 0 else "keypoint_shift"
+            raise ValueError(f"{name} > 0 needs part_groups (the keypoint groups to move)")
         if not 0.0 <= self.part_dropout < 1.0:
             raise ValueError(f"part_dropout must be in [0, 1); got {self.part_dropout}")
         if self.part_dropout > 0 and not self.part_groups:
@@ -83,6 +84,11 @@ class PoseModelConfig:
                              f"{self.variant!r}")
         if self.resize_to is not None and self.resize_to < 1:
             raise ValueError(f"resize_to must be None (no resize) or >= 1; got {self.resize_to}")
+
+    @property
+    def jitters_layout(self) -> bool:
+        """Whether training moves the maps' layout (``layout_jitter``)."""
+        return self.part_shift > 0 or self.keypoint_shift > 0
 
     @property
     def image_size(self) -> int:
@@ -175,7 +181,7 @@ class CorrespondencePoseModel(nnx.Module):
             maps = correspondence.drop_keypoint_groups(
                 k_parts, maps, self.config.part_groups, num_views=self.num_views,
                 prob=self.config.part_dropout)
-        if train and self.jitters_layout:
+        if train and self.config.jitters_layout:
             if key is None:
                 raise ValueError("key is required when train=True and part_shift or "
                                  "keypoint_shift > 0")
@@ -185,10 +191,6 @@ class CorrespondencePoseModel(nnx.Module):
                 part_shift=self.config.part_shift, keypoint_shift=self.config.keypoint_shift)
         query = query_desc if self.pose_net.use_query_branch else None
         return self.pose_net(maps, query, train=train, key=key)
-
-    @property
-    def jitters_layout(self) -> bool:
-        return self.config.part_shift > 0 or self.config.keypoint_shift > 0
 
     def correspondence_maps(self, query_desc: jax.Array, template_desc: jax.Array,
                             template_mask: jax.Array | None = None) -> jax.Array:
