@@ -44,8 +44,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.data.num_test_ood = 300
     c.data.num_test_appearance = 300
     # True: train, val and test hold no instance of the held-out styles (the out-of-family
-    # measurement). False: every split draws from every style, as a model meant for real
-    # photographs (which show office chairs and stools) should; needs num_test_ood = 0.
+    # measurement). False: every split draws from every style; needs num_test_ood = 0. At the
+    # quick scale that did not raise the held-out styles' scores (1,200 of their chairs, 5
+    # seeds) and cost in-family 0.016-0.044 (RESULTS.md, "Full style coverage", session 23).
     c.data.hold_out_styles = True
     # Images rendered of each procedural instance (synthetic data). Fewer views per image set
     # means more distinct shapes for the same number of images (see RESULTS.md, "Shapes

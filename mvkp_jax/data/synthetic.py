@@ -10,8 +10,8 @@ Keypoint visibility combines the depth buffer, occluders and the crop window; ke
 style has no counterpart for (``ShapeInstance.absent``) are never visible.
 
 Splits are by instance and the train/val/test instances come from the family's in-family
-styles only (``generate(hold_out_styles=False)``: from every style, for a model meant for
-real photographs, and then no ``test_ood`` split). The optional ``test_ood`` split (a 4th entry of
+styles only (``generate(hold_out_styles=False)``: from every style, and then no
+``test_ood`` split). The optional ``test_ood`` split (a 4th entry of
 ``SceneConfig.split_fractions``) holds instances of the family's held-out styles
 (``Family.held_out_styles``, e.g. office chairs and stools), never seen in any other
 split: the out-of-family test. The optional ``test_appearance`` split (5th entry) holds
