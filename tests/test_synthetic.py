@@ -332,6 +332,30 @@ def test_make_data_entry_point(tmp_path):
     assert ds.category == "bed" and ds.batch([0])["keypoints"].shape == (1, 10, 2)
 
 
+def test_make_data_split_fractions_and_hold_out_styles(tmp_path):
+    """The entry point's fractions give each split its share of instances (one view each), the
+    held-out styles only in test_ood; bad fractions are refused before anything is written."""
+    from experiments.make_data import make_data
+
+    root = tmp_path / "ood"
+    summary = make_data("chair", 8, SIZE, root, seed=2, views_per_instance=1,
+                        split_fractions=(0.5, 0.125, 0.125, 0.25), progress=False, workers=1)
+    counts = summary["counts"]
+    assert [counts[s] for s in ("train", "val", "test", "test_ood")] == [4, 1, 1, 2]
+    meta, ann, family = json.loads((root / "meta.json").read_text()), _annotations(root), \
+        get_family("chair")
+    for inst, split in zip(ann["instance"], ann["split"]):
+        assert family.is_held_out(meta["instance_params"][int(inst)]) == (split == "test_ood")
+    for bad in [(0.5, 0.5), (0.8, 0.1, 0.2), (0.9, -0.1, 0.1, 0.1), (0.2,) * 6,
+                (0.5, float("nan"), 0.25, 0.25)]:
+        with pytest.raises(ConfigError, match="summing to 1"):
+            make_data("chair", 8, SIZE, tmp_path / "bad", split_fractions=bad, progress=False)
+    with pytest.raises(ConfigError, match="drop the test_ood split"):
+        make_data("chair", 8, SIZE, tmp_path / "bad", split_fractions=(0.5, 0.2, 0.2, 0.1),
+                  hold_out_styles=False, progress=False)
+    assert not (tmp_path / "bad").exists()
+
+
 def test_truncated_crop_hides_points_outside_and_zero_pads():
     config = dataclasses.replace(SCENE, occluder_prob=0.0, truncation_prob=1.0)
     inst = get_family("chair").sample(np.random.default_rng(1))

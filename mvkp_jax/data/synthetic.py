@@ -361,15 +361,15 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     split's instances from all of the family's styles (``instance_params``).
 
     Raises:
-      ValueError: for bad sizes or ``workers`` (0, negative, not an integer), or a
-        ``test_ood`` fraction with ``hold_out_styles`` False.
+      ValueError: for bad sizes or ``workers`` (0, negative, not an integer).
+      ConfigError: a ``test_ood`` fraction with ``hold_out_styles`` False.
     """
     family = get_family(category)
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
     if not hold_out_styles and len(config.split_fractions) > 3 and config.split_fractions[3]:
-        raise ValueError(_NO_OOD_WITHOUT_HOLD_OUT)
+        raise ConfigError(_NO_OOD_WITHOUT_HOLD_OUT)
     auto, workers = workers is None, parallel.resolve_workers(workers)
     root = Path(out_dir)
     wanted = {"category": category, "num_images": int(num_images),
