@@ -28,7 +28,6 @@ from absl import app, flags
 
 from experiments import cli
 from mvkp_jax.data import synthetic
-from mvkp_jax.errors import ConfigError
 from mvkp_jax.shapes import FAMILIES
 
 def make_data(category: str, num_images: int, image_size: int, out: str | Path, *,
@@ -43,19 +42,14 @@ def make_data(category: str, num_images: int, image_size: int, out: str | Path, 
     instance fractions of (train, val, test[, test_ood[, test_appearance]]).
 
     Raises:
-      ConfigError: fractions that are not 3 to 5 non-negative numbers summing to 1, or a
-        test_ood fraction with ``hold_out_styles`` False.
+      ConfigError: (from ``synthetic.generate``, before anything is written) fractions that
+        are not 3 to 5 non-negative numbers summing to 1, or a test_ood fraction with
+        ``hold_out_styles`` False.
     """
     config = dataclasses.replace(synthetic.SceneConfig(), views_per_instance=views_per_instance)
     if split_fractions is not None:
-        fractions = tuple(float(f) for f in split_fractions)
-        if (not 3 <= len(fractions) <= len(synthetic.ALL_SPLITS)
-                or not all(f >= 0 for f in fractions)  # NaN fails this too
-                or abs(sum(fractions) - 1.0) > 1e-6):
-            raise ConfigError(f"split fractions must be 3 to {len(synthetic.ALL_SPLITS)} "
-                              f"non-negative numbers for {synthetic.ALL_SPLITS} summing to 1; "
-                              f"got {fractions}")
-        config = dataclasses.replace(config, split_fractions=fractions)
+        config = dataclasses.replace(config,
+                                     split_fractions=tuple(float(f) for f in split_fractions))
     start = time.perf_counter()
     root = synthetic.generate(category, num_images, image_size, out, seed=seed,
                               backgrounds_dir=backgrounds_dir, config=config,

@@ -75,6 +75,8 @@ def test_split_instances_fractions():
     assert "test_ood" not in synthetic.split_instances(10, 0, (0.8, 0.1, 0.1, 0.0))
     with pytest.raises(ValueError, match="fractions"):
         synthetic.split_instances(10, 0, (0.5, 0.5))
+    with pytest.raises(ConfigError, match="summing to 1"):  # train is not a silent remainder
+        synthetic.split_instances(10, 0, (0.5, 0.3, 0.1))
 
 
 def test_out_of_family_split_holds_the_held_out_styles(tmp_path):

@@ -231,18 +231,27 @@ def render_real_like(renderer: render.Renderer, instance: ShapeInstance, image_s
             "surface_visible": visible[nd:], "occluded": occluded, "truncated": truncated}
 
 
+def check_split_fractions(fractions: Sequence[float]) -> None:
+    """``ConfigError`` unless ``fractions`` are 3 to 5 non-negative numbers, the instance
+    fractions of (train, val, test[, test_ood[, test_appearance]]), summing to 1."""
+    if (not 3 <= len(fractions) <= len(ALL_SPLITS)
+            or not all(f >= 0 for f in fractions)  # NaN fails this too
+            or abs(sum(fractions) - 1.0) > 1e-6):
+        raise ConfigError(f"split fractions must be 3 to {len(ALL_SPLITS)} non-negative numbers "
+                          f"for {ALL_SPLITS} summing to 1; got {tuple(fractions)}")
+
+
 def split_instances(num_instances: int, seed: int,
                     fractions: Sequence[float] = (0.8, 0.1, 0.1)) -> np.ndarray:
     """Seeded split name per instance (num_instances,): disjoint instances per split.
 
     Args:
-      fractions: instance fractions of (train, val, test) or (train, val, test, test_ood).
+      fractions: instance fractions of (train, val, test[, test_ood[, test_appearance]])
+        (``check_split_fractions``).
     With at least as many instances as requested splits, each split asked for (val and
     test always, test_ood when its fraction is > 0) gets at least one.
     """
-    if not 3 <= len(fractions) <= len(ALL_SPLITS) or min(fractions) < 0:
-        raise ValueError(f"fractions must be 3 to {len(ALL_SPLITS)} non-negative numbers for "
-                         f"{ALL_SPLITS}; got {tuple(fractions)}")
+    check_split_fractions(fractions)
     perm = np.random.default_rng([seed, 7]).permutation(num_instances)
     extra = ALL_SPLITS[1:len(fractions)]
     wanted = [f > 0 or name in SPLITS for name, f in zip(extra, fractions[1:])]
@@ -362,12 +371,14 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
 
     Raises:
       ValueError: for bad sizes or ``workers`` (0, negative, not an integer).
-      ConfigError: a ``test_ood`` fraction with ``hold_out_styles`` False.
+      ConfigError: bad ``config.split_fractions`` (``check_split_fractions``), or a
+        ``test_ood`` fraction with ``hold_out_styles`` False; before anything is written.
     """
     family = get_family(category)
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
+    check_split_fractions(config.split_fractions)
     if not hold_out_styles and len(config.split_fractions) > 3 and config.split_fractions[3]:
         raise ConfigError(_NO_OOD_WITHOUT_HOLD_OUT)
     auto, workers = workers is None, parallel.resolve_workers(workers)
