@@ -2,13 +2,17 @@ r"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.d
 
   python -m experiments.make_data --category=chair --num_images=5000 --image_size=224 \
       --out=data/chair [--seed=0] [--backgrounds_dir=photos/] [--views_per_instance=8] \
-      [--workers=2] [--split_fractions=0.6,0.08,0.2,0.06,0.06] [--nohold_out_styles]
+      [--workers=2] [--split_fractions=0.6,0.08,0.2,0.06,0.06] [--nohold_out_styles] \
+      [--test_views_per_instance=1]
 
 ``--split_fractions`` are the instance fractions of (train, val, test[, test_ood[,
 test_appearance]]), summing to 1; e.g. a scoring set for ``experiments.rescore`` with many
 held-out-style chairs: ``--views_per_instance=1 --split_fractions=0.05,0.15,0.3,0.5``
 (RESULTS.md, "Full style coverage, and 1,200 held-out-style chairs").
 ``--nohold_out_styles`` draws every split from every style (then no test_ood fraction).
+``--test_views_per_instance=1`` renders one view of each object of the scored splits
+(test, test_ood, test_appearance) and keeps ``--views_per_instance`` for train and val; the
+fractions are then of the images.
 
 Re-running with the same arguments resumes an interrupted run; other arguments need
 ``--overwrite``, which deletes only the files this tool wrote. ``--out`` must be a new or
@@ -35,18 +39,22 @@ def make_data(category: str, num_images: int, image_size: int, out: str | Path, 
               views_per_instance: int = synthetic.SceneConfig.views_per_instance,
               overwrite: bool = False, progress: bool = True,
               workers: int | None = None, split_fractions: Sequence[float] | None = None,
-              hold_out_styles: bool = True) -> dict:
+              hold_out_styles: bool = True, test_views_per_instance: int | None = None
+              ) -> dict:
     """Generate the set and return a summary (directory, per-split counts, seconds).
 
     ``split_fractions`` (3 to 5 numbers summing to 1; None: ``SceneConfig``'s) are the
-    instance fractions of (train, val, test[, test_ood[, test_appearance]]).
+    instance fractions of (train, val, test[, test_ood[, test_appearance]]), and the image
+    fractions when ``test_views_per_instance`` (the scored splits' views per instance;
+    None: ``views_per_instance``) differs (``synthetic.instance_layout``).
 
     Raises:
       ConfigError: (from ``synthetic.generate``, before anything is written) fractions that
         are not 3 to 5 non-negative numbers summing to 1, or a test_ood fraction with
-        ``hold_out_styles`` False.
+        ``hold_out_styles`` False, or views per instance below 1.
     """
-    config = dataclasses.replace(synthetic.SceneConfig(), views_per_instance=views_per_instance)
+    config = dataclasses.replace(synthetic.SceneConfig(), views_per_instance=views_per_instance,
+                                 test_views_per_instance=test_views_per_instance)
     if split_fractions is not None:
         config = dataclasses.replace(config,
                                      split_fractions=tuple(float(f) for f in split_fractions))
@@ -70,6 +78,9 @@ def _define_flags() -> None:
     flags.DEFINE_string("backgrounds_dir", None, "Optional directory of background photographs.")
     flags.DEFINE_integer("views_per_instance", synthetic.SceneConfig.views_per_instance,
                          "Images rendered per procedural instance.", lower_bound=1)
+    flags.DEFINE_integer("test_views_per_instance", None, "Images per instance of the scored "
+                         "splits (test, test_ood, test_appearance); default: "
+                         "--views_per_instance. 1: one object per scored image.", lower_bound=1)
     flags.DEFINE_integer("workers", None, "Rendering processes (default: min(2, CPUs)); "
                          "the images are the same for any number.", lower_bound=1)
     flags.DEFINE_list("split_fractions", None, "Instance fractions of train,val,test"
@@ -98,7 +109,8 @@ def main(argv):
                         backgrounds_dir=f.backgrounds_dir,
                         views_per_instance=f.views_per_instance, overwrite=f.overwrite,
                         workers=f.workers, split_fractions=fractions,
-                        hold_out_styles=f.hold_out_styles)
+                        hold_out_styles=f.hold_out_styles,
+                        test_views_per_instance=f.test_views_per_instance)
     print(json.dumps(summary))
 
 

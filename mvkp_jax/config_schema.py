@@ -22,7 +22,8 @@ OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
 # nothing (``train.config_checks``).
 LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
                    "pose.finetune_encoder_from": "", "data.hold_out_styles": True,
-                   "data.views_per_instance": 8, "model.pose.part_dropout": 0.0,
+                   "data.views_per_instance": 8, "data.test_views_per_instance": 0,
+                   "model.pose.part_dropout": 0.0,
                    "model.pose.part_shift": 0.0, "model.pose.keypoint_shift": 0.0,
                    **{f"{stage}.schedule_kwargs.{key}": value
                       for stage in ("descriptor", "pose")

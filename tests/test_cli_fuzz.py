@@ -213,6 +213,8 @@ CASES = [
     ("make_data-ood-without-hold-out", "make_data", [
         "--out={d}/o", "--split_fractions=0.5,0.2,0.2,0.1", "--nohold_out_styles"],
      "drop the test_ood split", None, True),
+    ("make_data-zero-test-views", "make_data", ["--out={d}/o", "--test_views_per_instance=0"],
+     "test_views_per_instance", None, True),
     ("ablations-bad-ablation", "ablations", ["--ablation=colour"], "ablation", None, True),
     ("ablations-bad-views", "ablations", ["--views=1,x", "--workdir={d}/a"], "views", None,
      True),

@@ -52,6 +52,24 @@ def test_a_stored_config_without_views_per_instance_reads_8():
     assert legacy_value(config, "data.views_per_instance") == 8
 
 
+
+def test_test_views_per_instance_gives_each_scored_image_its_own_object(tmp_path):
+    config = smoke.get_config()  # 24 train, 8 val, 8 in each of the 3 scored splits
+    config.data.test_views_per_instance = 1
+    sources.prepare_data(config, tmp_path)
+    meta = json.loads((sources.synthetic_root(config, tmp_path) / "meta.json").read_text())
+    assert (meta["views_per_instance"], meta["test_views_per_instance"]) == (8, 1)
+    for split, objects in [("train", 3), ("val", 1), ("test", 8), ("test_ood", 8),
+                           ("test_appearance", 8)]:
+        examples = sources.load_split(config, tmp_path, split)
+        assert len(np.unique(examples["instance"])) == objects, split
+    from mvkp_jax.config_schema import legacy_value
+    del config.data["test_views_per_instance"]
+    assert legacy_value(config, "data.test_views_per_instance") == 0  # as views_per_instance
+    config.data.test_views_per_instance = -1
+    with pytest.raises(ConfigError, match="test_views_per_instance must be >= 1"):
+        sources.prepare_data(config, tmp_path / "bad")
+
 def test_rescore_scores_the_trained_model_on_the_other_sets_images(runs, tmp_path):
     trained = runs["trained"]
     before = {p: p.stat().st_mtime_ns for p in trained.rglob("*") if p.is_file()}

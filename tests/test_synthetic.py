@@ -79,6 +79,78 @@ def test_split_instances_fractions():
         synthetic.split_instances(10, 0, (0.5, 0.3, 0.1))
 
 
+def _layout_by_hand(splits, starts):
+    """{split: [images of each of its instances, in id order]} from an instance layout."""
+    sizes = np.diff(starts)
+    return {s: [int(n) for n, owner in zip(sizes, splits) if owner == s] for s in set(splits)}
+
+
+def test_instance_layout_with_one_views_count_is_split_instances():
+    """Without test_views_per_instance (and with it equal) the layout is the one every set
+    made before the option has: ceil(n / views) instances of views images, the last shorter."""
+    for test_views in (None, 3):
+        config = dataclasses.replace(SCENE, split_fractions=(0.6, 0.1, 0.1, 0.2),
+                                     test_views_per_instance=test_views)
+        splits, starts = synthetic.instance_layout(29, 4, config)
+        np.testing.assert_array_equal(splits, synthetic.split_instances(10, 4, (0.6, 0.1, 0.1,
+                                                                                0.2)))
+        assert list(starts) == [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 29]
+
+
+def test_instance_layout_gives_scoring_splits_their_own_views():
+    config = dataclasses.replace(SCENE, views_per_instance=8, test_views_per_instance=1,
+                                 split_fractions=(0.5, 0.1, 0.2, 0.15, 0.05))
+    splits, starts = synthetic.instance_layout(100, 0, config)
+    by_split = _layout_by_hand(splits, starts)
+    # Images per split are the fractions of 100; train (50) and val (10) in instances of 8
+    # images, the last one shorter; every scored image its own instance.
+    assert by_split == {"train": [8] * 6 + [2], "val": [8, 2], "test": [1] * 20,
+                        "test_ood": [1] * 15, "test_appearance": [1] * 5}
+    assert starts[0] == 0 and starts[-1] == 100 and np.all(np.diff(starts) >= 1)
+    again = synthetic.instance_layout(100, 0, config)
+    np.testing.assert_array_equal(splits, again[0])
+    assert not np.array_equal(splits, synthetic.instance_layout(100, 1, config)[0])
+    # Rounding by largest remainders keeps the total; each asked-for split gets an image.
+    odd = dataclasses.replace(config, split_fractions=(0.97, 0.01, 0.01, 0.01))
+    splits, starts = synthetic.instance_layout(7, 0, odd)
+    sizes = {s: sum(n) for s, n in _layout_by_hand(splits, starts).items()}
+    assert sizes == {"train": 4, "val": 1, "test": 1, "test_ood": 1} and starts[-1] == 7
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ConfigError, match="test_views_per_instance must be an integer"):
+            synthetic.instance_layout(10, 0, dataclasses.replace(
+                SCENE, test_views_per_instance=bad))
+
+
+def test_generate_with_one_view_per_scored_instance(tmp_path):
+    config = dataclasses.replace(SCENE, test_views_per_instance=1,
+                                 split_fractions=(0.5, 0.1, 0.2, 0.2))
+    root = _generate(tmp_path / "one", num_images=10, config=config, workers=1)
+    meta, ann = json.loads((root / "meta.json").read_text()), _annotations(root)
+    assert meta["views_per_instance"] == 3 and meta["test_views_per_instance"] == 1
+    assert meta["counts"] == {"train": 5, "val": 1, "test": 2, "test_ood": 2,
+                              "test_appearance": 0}
+    for split in ("test", "test_ood"):
+        ds = synthetic.load_synthetic(root, split)
+        assert len(ds) == len(ds.instances) == 2  # one image per object
+    train = synthetic.load_synthetic(root, "train")
+    assert len(train.instances) == 2  # 3 + 2 views
+    family = get_family("chair")
+    for inst, split in zip(ann["instance"], ann["split"]):
+        assert family.is_held_out(meta["instance_params"][int(inst)]) == (split == "test_ood")
+    assert meta["num_instances"] == len(meta["instance_params"]) == len(set(ann["instance"]))
+    assert _generate(root, num_images=10, config=config, workers=1) == root  # reused as is
+    with pytest.raises(ConfigError, match="other arguments"):
+        _generate(root, num_images=10, config=dataclasses.replace(
+            config, test_views_per_instance=2))
+
+
+def test_default_sets_record_no_test_views(dataset_dir):
+    """Sets made before test_views_per_instance existed still match their arguments."""
+    meta = json.loads((dataset_dir / "meta.json").read_text())
+    assert "test_views_per_instance" not in meta["config"]["scene"]
+    assert meta["test_views_per_instance"] == meta["views_per_instance"] == 3
+
+
 def test_out_of_family_split_holds_the_held_out_styles(tmp_path):
     """The split is checked by instance parameters: held-out styles (office chairs,
     stools) are exactly the test_ood instances, never in train/val/test."""
@@ -348,6 +420,10 @@ def test_make_data_split_fractions_and_hold_out_styles(tmp_path):
         get_family("chair")
     for inst, split in zip(ann["instance"], ann["split"]):
         assert family.is_held_out(meta["instance_params"][int(inst)]) == (split == "test_ood")
+    one = make_data("chair", 8, SIZE, tmp_path / "one", seed=2, views_per_instance=4,
+                    test_views_per_instance=1, split_fractions=(0.5, 0.125, 0.125, 0.25),
+                    progress=False, workers=1)
+    assert one["counts"] == counts and one["num_instances"] == 5  # train: 1 of 4 views
     for bad in [(0.5, 0.5), (0.8, 0.1, 0.2), (0.9, -0.1, 0.1, 0.1), (0.2,) * 6,
                 (0.5, float("nan"), 0.25, 0.25)]:
         with pytest.raises(ConfigError, match="summing to 1"):

@@ -30,6 +30,9 @@ def get_config(arg=None):
     c.data.num_test = 600
     c.data.num_test_ood = 600
     c.data.num_test_appearance = 600
+    # One object per scored image (600 chairs per scored split, not 75 of 8 views each):
+    # the figures above were read on the 8-view splits.
+    c.data.test_views_per_instance = 1
     c.data.num_template_renders = 1500
     c.model.encoder.width = 0.25
     c.descriptor.steps = 2500

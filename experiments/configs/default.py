@@ -52,6 +52,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # means more distinct shapes for the same number of images (see RESULTS.md, "Shapes
     # against views", session 16).
     c.data.views_per_instance = 8
+    # Views per instance of the scored splits (test, test_ood, test_appearance); 0: as
+    # views_per_instance. 1 scores one object per image, so the split's interval is over as
+    # many objects as images (cpu_full sets it; quick and the demo keep 8, so that their
+    # documented figures stay those of their sets).
+    c.data.test_views_per_instance = 0
     # Pose-labelled images for stage 2 and the baseline: the first n of a fixed draw of the
     # training images (0: all). Stage 1 still sees every training image's keypoints.
     c.data.num_pose_labels = 0

@@ -170,7 +170,12 @@ def _synthetic_splits(config, workdir: Path) -> tuple[Dataset, Dataset, Dataset]
     views = int(config_schema.legacy_value(config, "data.views_per_instance"))
     if views < 1:
         raise ConfigError(f"data.views_per_instance must be >= 1; got {views}")
-    scene = synthetic.SceneConfig(split_fractions=fractions, views_per_instance=views)
+    test_views = int(config_schema.legacy_value(config, "data.test_views_per_instance"))
+    if test_views < 0:
+        raise ConfigError("data.test_views_per_instance must be >= 1, or 0 for "
+                          f"data.views_per_instance; got {test_views}")
+    scene = synthetic.SceneConfig(split_fractions=fractions, views_per_instance=views,
+                                  test_views_per_instance=test_views or None)
     hold_out_styles = bool(config_schema.legacy_value(config, "data.hold_out_styles"))
     if not hold_out_styles and extra[0]:
         raise ConfigError("data.hold_out_styles=False trains on every style, so there is no "

@@ -97,8 +97,14 @@ class SceneConfig:
     # Depth-test tolerance (scene units, object diagonal 1): keypoints sit on part corners
     # and leg ends, where 1 cm flags visible leg feet as hidden by the leg's own side.
     visibility_tol: float = 0.03
-    # Instance fractions of (train, val, test[, test_ood[, test_appearance]]).
+    # Fractions of (train, val, test[, test_ood[, test_appearance]]): of the instances, and
+    # so of the images when every split has the same views per instance; of the images
+    # when ``test_views_per_instance`` differs (``instance_layout``).
     split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
+    # Views per instance of the scoring splits (``SCORING_SPLITS``); None: views_per_instance.
+    # 1 scores as many objects as images: with 8 views, 38 held-out-style chairs read the
+    # style gap 0.11 low against 1,200 (RESULTS.md, "Full style coverage", session 23).
+    test_views_per_instance: int | None = None
     textures: bool = True  # per-part procedural materials; False: flat vertex colours
     shadow_prob: float = 0.7  # contact shadow on the ground (needs textures)
     jpeg_prob: float = 0.5
@@ -266,6 +272,67 @@ def split_instances(num_instances: int, seed: int,
     return names
 
 
+# The splits that are scored (``SceneConfig.test_views_per_instance`` applies to them).
+SCORING_SPLITS = ("test", "test_ood", "test_appearance")
+
+
+def check_views(config: SceneConfig) -> None:
+    """``ConfigError`` unless the views per instance are integers >= 1 (test's may be None)."""
+    for name in ("views_per_instance", "test_views_per_instance"):
+        value = getattr(config, name)
+        if value is None and name == "test_views_per_instance":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ConfigError(f"{name} must be an integer >= 1; got {value!r}")
+
+
+def instance_layout(num_images: int, seed: int, config: SceneConfig = SceneConfig()
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Each instance's split (N,) and its images ``starts[i]:starts[i + 1]`` (starts (N + 1,)).
+
+    With one views-per-instance for every split this is ``split_instances`` over
+    ceil(num_images / views) instances (the fractions are of the instances). With
+    ``config.test_views_per_instance`` set and different, the fractions are of the images:
+    each split's image count (largest remainders; at least one image for each split asked
+    for, when there are enough images) is cut into instances of its split's views, the last
+    one shorter; instance ids are assigned to splits by the same seeded permutation.
+    """
+    check_split_fractions(config.split_fractions)
+    check_views(config)
+    views, test_views = config.views_per_instance, config.test_views_per_instance
+    if test_views is None or test_views == views:
+        n = math.ceil(num_images / views)
+        return (split_instances(n, seed, config.split_fractions),
+                np.minimum(np.arange(n + 1) * views, num_images))
+    fractions = np.asarray(config.split_fractions, float)
+    fractions = fractions / fractions.sum()  # a sum 1e-6 off must not cost or add an image
+    names = ALL_SPLITS[:len(fractions)]
+    images = np.floor(fractions * num_images).astype(int)
+    order = np.argsort(-(fractions * num_images - images), kind="stable")
+    images[order[:num_images - images.sum()]] += 1
+    wanted = [i for i, (name, f) in enumerate(zip(names, fractions))
+              if i and (f > 0 or name in SPLITS)]
+    if num_images >= 1 + len(wanted):
+        for i in wanted:
+            if images[i] == 0:
+                largest = int(np.argmax(images))
+                images[i], images[largest] = 1, images[largest] - 1
+    per_split = [views if name not in SCORING_SPLITS else test_views for name in names]
+    instances = [math.ceil(n / v) for n, v in zip(images, per_split)]
+    perm = np.random.default_rng([seed, 7]).permutation(sum(instances))
+    splits = np.full(sum(instances), "train", dtype=f"<U{max(map(len, ALL_SPLITS))}")
+    counts = np.zeros(sum(instances), int)
+    start = 0
+    for i in [*range(1, len(names)), 0]:  # train last: it takes the rest, as split_instances
+        ids = np.sort(perm[start:start + instances[i]])
+        start += instances[i]
+        splits[ids] = names[i]
+        counts[ids] = per_split[i]
+        if len(ids):
+            counts[ids[-1]] = images[i] - per_split[i] * (len(ids) - 1)
+    return splits, np.concatenate([[0], np.cumsum(counts)])
+
+
 _NO_OOD_WITHOUT_HOLD_OUT = ("hold_out_styles=False trains on every style, so no split is out "
                             "of family: drop the test_ood split (its fraction 0)")
 
@@ -371,14 +438,16 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
 
     Raises:
       ValueError: for bad sizes or ``workers`` (0, negative, not an integer).
-      ConfigError: bad ``config.split_fractions`` (``check_split_fractions``), or a
-        ``test_ood`` fraction with ``hold_out_styles`` False; before anything is written.
+      ConfigError: bad ``config.split_fractions`` (``check_split_fractions``) or views per
+        instance (``check_views``), or a ``test_ood`` fraction with ``hold_out_styles``
+        False; before anything is written.
     """
     family = get_family(category)
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
     check_split_fractions(config.split_fractions)
+    check_views(config)
     if not hold_out_styles and len(config.split_fractions) > 3 and config.split_fractions[3]:
         raise ConfigError(_NO_OOD_WITHOUT_HOLD_OUT)
     auto, workers = workers is None, parallel.resolve_workers(workers)
@@ -390,6 +459,8 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
               "shape_version": get_family(category).version}
     if not hold_out_styles:  # only then, so that sets made before the option still match
         wanted["hold_out_styles"] = False
+    if config.test_views_per_instance is None:  # as above: sets made before it still match
+        del wanted["scene"]["test_views_per_instance"]
     wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
     if _prepare_dir(root, wanted, overwrite):
         return root
@@ -397,9 +468,8 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
         photos = backgrounds.PhotoPool(backgrounds_dir)
     else:
         photos = backgrounds.bundled_photos() if config.photo_backgrounds else None
-    views = config.views_per_instance
-    num_instances = math.ceil(num_images / views)
-    splits = split_instances(num_instances, seed, config.split_fractions)
+    splits, starts = instance_layout(num_images, seed, config)
+    num_instances = len(splits)
     held_photos = (backgrounds.bundled_photos(held_out=True) if "test_appearance" in splits
                    else None)
     side = int(round(config.render_scale * image_size))
@@ -407,10 +477,10 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     params = instance_params(family, splits, seed, hold_out_styles)
     chunks: list[dict[str, np.ndarray] | None] = []
     for inst_id in range(num_instances):  # finished instances of an interrupted run
-        first, last = inst_id * views, min((inst_id + 1) * views, num_images)
-        chunks.append(_load_chunk(root / "chunks" / f"{inst_id:06d}.npz", last - first))
+        chunks.append(_load_chunk(root / "chunks" / f"{inst_id:06d}.npz",
+                                  int(starts[inst_id + 1] - starts[inst_id])))
     todo = [i for i, c in enumerate(chunks) if c is None]
-    jobs = [_Job(i, params[i], str(splits[i]), i * views, min((i + 1) * views, num_images),
+    jobs = [_Job(i, params[i], str(splits[i]), int(starts[i]), int(starts[i + 1]),
                  image_size, seed) for i in todo]
     workers = min(workers, len(jobs))
     if auto and sum(j.last - j.first for j in jobs) < MIN_PARALLEL_IMAGES:
@@ -447,7 +517,9 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     _write_json_atomic(root / "meta.json", {
         "tool": TOOL, "config": wanted, "complete": True, "category": category,
         "image_size": image_size, "seed": seed, "num_images": num_images, "num_instances": num_instances,
-        "views_per_instance": views, "counts": counts, "format_version": FORMAT_VERSION,
+        "views_per_instance": config.views_per_instance,
+        "test_views_per_instance": config.test_views_per_instance or config.views_per_instance,
+        "counts": counts, "format_version": FORMAT_VERSION,
         "held_out_styles": list(family.held_out_styles) if hold_out_styles else [],
         "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set

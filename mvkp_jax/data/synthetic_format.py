@@ -4,7 +4,8 @@ On-disk format (``FORMAT_VERSION`` 3; 2 had untextured parts and no
 ``test_appearance``, 1 no ``test_ood``) of a directory DIR::
 
   DIR/meta.json          category, image_size, seed, num_images, num_instances,
-                         views_per_instance, per-split counts, format_version, the
+                         views_per_instance, test_views_per_instance (of the scoring
+                         splits; absent before it), per-split counts, format_version, the
                          generation config, "complete", "held_out_styles" and each
                          instance's parameters
   DIR/images/000000.png  RGB crops, image_size x image_size
