@@ -1,5 +1,9 @@
 """The best model this 2-core machine trains in about two hours.
 
+Session 24 (RESULTS.md, "cpu_full on 1,200 held-out-style chairs"; one seed, 96 px, one view
+per chair): in-family Acc_pi/6 0.697 [0.664, 0.729] (720 chairs); held-out styles 0.627
+[0.580, 0.680] of in-family, 0.751 [0.702, 0.807] up to symmetry (1,200 chairs).
+
 Session 18: stage 2 ramps its learning rate up over the first 500 steps (RESULTS.md, "The
 stage-2 warmup, second seed"; 2 seeds, paired on 75 chairs per split): in-family Acc_pi/6
 0.718 against 0.680 without, +0.038 [+0.012, +0.072]; held-out appearance +0.063 [+0.018,
