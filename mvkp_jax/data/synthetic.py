@@ -297,13 +297,13 @@ def instance_layout(num_images: int, seed: int, config: SceneConfig = SceneConfi
     for, when there are enough images) is cut into instances of its split's views, the last
     one shorter; instance ids are assigned to splits by the same seeded permutation.
     """
-    check_split_fractions(config.split_fractions)
     check_views(config)
     views, test_views = config.views_per_instance, config.test_views_per_instance
-    if test_views is None or test_views == views:
+    if test_views is None or test_views == views:  # split_instances checks the fractions
         n = math.ceil(num_images / views)
         return (split_instances(n, seed, config.split_fractions),
                 np.minimum(np.arange(n + 1) * views, num_images))
+    check_split_fractions(config.split_fractions)
     fractions = np.asarray(config.split_fractions, float)
     fractions = fractions / fractions.sum()  # a sum 1e-6 off must not cost or add an image
     names = ALL_SPLITS[:len(fractions)]
@@ -446,8 +446,7 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     if num_images < 1 or image_size < 8:
         raise ValueError(f"need num_images >= 1 and image_size >= 8; got {num_images}, "
                          f"{image_size}")
-    check_split_fractions(config.split_fractions)
-    check_views(config)
+    splits, starts = instance_layout(num_images, seed, config)  # checks it, before any write
     if not hold_out_styles and len(config.split_fractions) > 3 and config.split_fractions[3]:
         raise ConfigError(_NO_OOD_WITHOUT_HOLD_OUT)
     auto, workers = workers is None, parallel.resolve_workers(workers)
@@ -468,7 +467,6 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
         photos = backgrounds.PhotoPool(backgrounds_dir)
     else:
         photos = backgrounds.bundled_photos() if config.photo_backgrounds else None
-    splits, starts = instance_layout(num_images, seed, config)
     num_instances = len(splits)
     held_photos = (backgrounds.bundled_photos(held_out=True) if "test_appearance" in splits
                    else None)
