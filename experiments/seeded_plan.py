@@ -1,5 +1,6 @@
 """Two settings, each trained with several seeds, compared on every test split they share
-(``experiments.seeded_compare``). Flag-free, so tests import it.
+(``experiments.seeded_compare``), or one setting's seeds scored together
+(``experiments.seeded_score``). Flag-free, so tests import it.
 
 Run s of the variant is paired with run s of the reference (e.g. the two share run s's stage
 1), and every run must have scored the same images of a split. Each split gets the mean over
@@ -65,6 +66,75 @@ def compare(reference: Sequence[str], variant: Sequence[str], *, num_resamples: 
     return out
 
 
+def score(workdirs: Sequence[str], *, num_resamples: int = 2000) -> dict[str, dict[str, Any]]:
+    """One setting over seeds: {split: {"n", "n_objects" (None: images resampled),
+    "metrics" (``bootstrap.seeded_interval``: MedErr and Acc at pi/6, pi/8, pi/12)}} for every
+    split all runs scored. Raises ValueError when the runs scored different images."""
+    if not workdirs:
+        raise ValueError("give at least one run")
+    splits = shared_splits(workdirs)
+    if not splits:
+        raise ValueError("no test split was scored by every run: evaluate them first")
+    out = {}
+    for split in splits:
+        errors, groups = split_errors(workdirs, split)
+        out[split] = {"n": int(errors.shape[1]),
+                      "n_objects": None if groups is None else int(np.unique(groups).size),
+                      "metrics": bootstrap.seeded_interval(errors, groups=groups,
+                                                           num_resamples=num_resamples)}
+    return out
+
+
+def format_score_table(results: dict[str, dict[str, Any]], workdirs: Sequence[str]) -> str:
+    """Markdown: ``score``'s metrics per split, with each seed's own values."""
+    seeds = f"{len(workdirs)} seed{'s' if len(workdirs) > 1 else ''}"
+    lines = [f"Runs: {', '.join(Path(w).name for w in workdirs)} ({seeds}). "
+             "Means over seeds, 95% two-level bootstrap intervals (seeds, and the objects "
+             "shown: images where not known); per seed: each run's own value.", "",
+             "| split | n (objects) | Acc_pi/6 | per seed | Acc_pi/8 | Acc_pi/12 | MedErr | "
+             "per seed |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for split, r in results.items():
+        m = r["metrics"]
+        objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
+        lines.append(f"| {split} | {r['n']}{objects} | {symmetry_plan.value_cell(m['acc_pi_6'])}"
+                     f" | {_values(m['acc_pi_6'])} | {symmetry_plan.value_cell(m['acc_pi_8'])} | "
+                     f"{symmetry_plan.value_cell(m['acc_pi_12'])} | "
+                     f"{m['med_err']['value']:.1f} [{m['med_err']['low']:.1f}, "
+                     f"{m['med_err']['high']:.1f}] | {_values(m['med_err'], '.1f')} |")
+    return "\n".join(lines) + "\n"
+
+
+def format_score_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Markdown: ``score_by_style``'s Acc_pi/6 and ratios to in-family, a row per split and
+    style, plain and up to symmetry."""
+    def ratio(r, key):
+        return "n/a" if key not in r else (f"{symmetry_plan.value_cell(r[key])} "
+                                           f"({_values(r[key])})")
+
+    lines = ["| split | style | n (objects) | Acc_pi/6 | up to symmetry | ratio to all "
+             "in-family (per seed) | up to symmetry (per seed) |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for head, r in _style_rows(by_style):
+        lines.append(f"{head}{symmetry_plan.value_cell(r['acc_pi_6'])} | "
+                     f"{symmetry_plan.value_cell(r['acc_pi_6_symmetry_aware'])} | "
+                     f"{ratio(r, 'ratio')} | {ratio(r, 'ratio_symmetry_aware')} |")
+    return "\n".join(lines) + "\n"
+
+
+def _style_rows(by_style: dict[str, dict[str, dict[str, Any]]]):
+    """(the row's first cells "| split | style | n (objects) | ", its entry) per split and
+    style of a by-style result."""
+    for split, styles in by_style.items():
+        for style, r in styles.items():
+            objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
+            yield f"| {split} | {style} | {r['n']}{objects} | ", r
+
+
+def _values(d: dict[str, Any], spec: str = ".3f") -> str:
+    """An estimate's per-seed values as "0.712, 0.698"."""
+    return ", ".join(f"{v:{spec}}" for v in d["per_seed"])
+
+
 def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
                  variant: Sequence[str]) -> str:
     """Markdown: per split, both settings' Acc_pi/6 and MedErr and their paired difference."""
@@ -97,7 +167,36 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
     on the whole in-family split (``bootstrap.seeded_rate_ratio``)}}}, with the style "all"
     for the whole split. {} when a run is on real data (no styles). Raises ValueError when
     the runs scored other images."""
-    runs = [*reference, *variant]
+    k = len(reference)
+    arms = {"reference": slice(0, k), "variant": slice(k, None)}
+
+    def cells(e, groups):
+        return bootstrap.seeded_difference(e[k:], e[:k], groups=groups,
+                                           num_resamples=num_resamples)["acc_pi_6"]
+
+    return _by_style([*reference, *variant], cells, arms, num_resamples)
+
+
+def score_by_style(workdirs: Sequence[str], *, num_resamples: int = 2000
+                   ) -> dict[str, dict[str, dict[str, Any]]]:
+    """One setting over seeds, per split and model style of a synthetic set: {split: {style:
+    {"n", "n_objects", "acc_pi_6", "acc_pi_6_symmetry_aware" (``bootstrap.seeded_interval``'s
+    "acc_pi_6": the mean over seeds, plain and up to each model's symmetry), and "ratio",
+    "ratio_symmetry_aware" (the style's Acc_pi/6 over the whole in-family split's,
+    ``bootstrap.seeded_rate_ratio``)}}}, with the style "all" for the whole split. {} on real
+    data. Raises ValueError when the runs scored other images."""
+    def cells(e, groups):
+        return bootstrap.seeded_interval(e, groups=groups,
+                                         num_resamples=num_resamples)["acc_pi_6"]
+
+    return _by_style(workdirs, cells, None, num_resamples)
+
+
+def _by_style(runs: Sequence[str], cells, arms: dict[str, slice] | None, num_resamples: int
+              ) -> dict[str, dict[str, dict[str, Any]]]:
+    """``cells(errors (S, B_style), groups)`` per split and style, plain and up to symmetry,
+    and the ratios to in-family of each arm's rows (``arms``: name -> rows; None: one
+    setting, all rows, the ratio itself)."""
     if any(load_config(w).data.source != "synthetic" for w in runs):
         return {}
     scored = [symmetry_plan.rescore_with_errors(w)[1] for w in runs]
@@ -118,27 +217,27 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
                                          ("acc_pi_6_symmetry_aware", "symmetric",
                                           "ratio_symmetry_aware")):
                 e = np.stack([getattr(errors[split], kind)[mask] for errors in scored])
-                entry[key] = bootstrap.seeded_difference(
-                    e[len(reference):], e[:len(reference)], groups=groups,
-                    num_resamples=num_resamples)["acc_pi_6"]
+                entry[key] = cells(e, groups)
                 if "test" in scored[0]:
-                    entry[ratio_key] = _style_ratios(e, scored, kind, len(reference), groups,
-                                                     num_resamples)
+                    ratios = {arm: _style_ratio(e[rows], scored[rows], kind, groups,
+                                                scored[0]["test"].instances, num_resamples)
+                              for arm, rows in (arms or {"": slice(None)}).items()}
+                    entry[ratio_key] = ratios if arms else ratios[""]
             out[split][style] = entry
     return out
 
 
-def _style_ratios(errors: np.ndarray, scored: list, kind: str, k: int,
-                  groups: np.ndarray | None, num_resamples: int) -> dict[str, dict[str, Any]]:
-    """Each setting's Acc_pi/6 on a style's images (errors (S_ref + S_var, B)) over its
-    Acc_pi/6 on the whole in-family split, as a rate ratio over seeds."""
+def _style_ratio(errors: np.ndarray, scored: list, kind: str, groups: np.ndarray | None,
+                 base_groups: np.ndarray | None, num_resamples: int) -> dict[str, Any]:
+    """One setting's Acc_pi/6 on a style's images (errors (S, B), a row per seed; objects
+    ``groups``) over its Acc_pi/6 on the whole in-family split (objects ``base_groups``), as a
+    rate ratio over seeds."""
     base = np.stack([getattr(e["test"], kind) for e in scored])
     hits, base_hits = (errors < THRESHOLD_DEG), (base < THRESHOLD_DEG)
-    return {arm: bootstrap.seeded_rate_ratio(
-                hits[rows], np.ones_like(hits[rows]), base_hits[rows],
-                np.ones_like(base_hits[rows]), groups_shifted=groups,
-                groups_base=scored[0]["test"].instances, num_resamples=num_resamples)
-            for arm, rows in (("reference", slice(0, k)), ("variant", slice(k, None)))}
+    return bootstrap.seeded_rate_ratio(hits, np.ones_like(hits), base_hits,
+                                       np.ones_like(base_hits), groups_shifted=groups,
+                                       groups_base=base_groups,
+                                       num_resamples=num_resamples)
 
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
@@ -154,11 +253,9 @@ def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
              "up to symmetry | ratio to all in-family, reference / variant | up to "
              "symmetry |", "|---|---|---:|---:|---:|---:|---:|---:|"]
-    for split, styles in by_style.items():
-        for style, r in styles.items():
-            objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
-            lines.append(f"| {split} | {style} | {r['n']}{objects} | {cell(r['acc_pi_6'])} | "
-                         f"{symmetry_plan.per_seed_cell(r['acc_pi_6'])} | "
-                         f"{cell(r['acc_pi_6_symmetry_aware'])} | {ratios(r, 'ratio')} | "
-                         f"{ratios(r, 'ratio_symmetry_aware')} |")
+    for head, r in _style_rows(by_style):
+        lines.append(f"{head}{cell(r['acc_pi_6'])} | "
+                     f"{symmetry_plan.per_seed_cell(r['acc_pi_6'])} | "
+                     f"{cell(r['acc_pi_6_symmetry_aware'])} | {ratios(r, 'ratio')} | "
+                     f"{ratios(r, 'ratio_symmetry_aware')} |")
     return "\n".join(lines) + "\n"

@@ -1,4 +1,5 @@
-"""Two settings over several seeds on every shared test split (experiments.seeded_compare)."""
+"""Two settings over several seeds on every shared test split (experiments.seeded_compare),
+and one setting's seeds pooled (experiments.seeded_score)."""
 
 import json
 import subprocess
@@ -135,3 +136,85 @@ def test_by_style_is_the_seeded_difference_on_each_style(monkeypatch):
     monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, shifted[w]))
     with pytest.raises(ValueError, match="run3 was scored on other images of 'test_ood'"):
         seeded_plan.compare_by_style(["run0", "run1"], ["run2", "run3"])
+
+
+def test_score_pools_one_settings_seeds_on_every_split(runs):
+    """``score`` is ``seeded_interval`` of the runs' errors with the objects as groups, and the
+    hand-computed mean over seeds."""
+    _, variant, base, instance, _ = runs
+    results = seeded_plan.score(variant, num_resamples=300)
+    assert list(results) == ["test", "test_ood"]
+    for split, r in results.items():
+        e = 0.7 * base[split]
+        want = bootstrap.seeded_interval(e, groups=instance[split], num_resamples=300)
+        assert r["metrics"] == want
+        assert r["metrics"]["acc_pi_6"]["value"] == pytest.approx((e < 30).mean())
+        np.testing.assert_allclose(r["metrics"]["med_err"]["per_seed"], np.median(e, axis=1))
+        assert r["n_objects"] == instance[split].size // 8
+    table = seeded_plan.format_score_table(results, variant)
+    assert "| test_ood | 64 (8) |" in table and "(2 seeds)" in table
+    with pytest.raises(ValueError, match="at least one run"):
+        seeded_plan.score([])
+
+
+def test_score_refuses_runs_on_other_images(runs, tmp_path):
+    _, variant, base, instance, true = runs
+    other = _run(tmp_path / "other", {k: v[0] for k, v in base.items()},
+                 {s: t[::-1] for s, t in true.items()}, instance)
+    with pytest.raises(ValueError, match="other images"):
+        seeded_plan.score([variant[0], other])
+
+
+def test_score_by_style_is_the_seeded_interval_and_ratio_on_each_style(monkeypatch):
+    """Per style: ``seeded_interval`` on the style's images and, with an in-family split,
+    the per-seed ratio of hit rates computed by hand; the whole in-family split's ratio is 1."""
+    from experiments import symmetry_plan
+
+    rng = np.random.default_rng(5)
+    n, nb = 40, 32
+    styles = np.array(["office"] * 16 + ["stool"] * 24)
+    instance, base_instance = np.repeat(np.arange(n // 4), 4), np.repeat(np.arange(nb // 4), 4)
+    true, base_true = rng.uniform(0, 360, (n, 3)), rng.uniform(0, 360, (nb, 3))
+    plain, base = rng.uniform(0, 120, (3, n)), rng.uniform(0, 90, (3, nb))
+    symmetric = np.minimum(plain, rng.uniform(0, 120, (3, n)))
+    scored = {f"run{r}": {
+        "test": symmetry_plan.SplitErrors(base[r], base[r], base_true, None, base_instance,
+                                          np.array(["standard"] * nb)),
+        "test_ood": symmetry_plan.SplitErrors(plain[r], symmetric[r], true, None, instance,
+                                              styles)} for r in range(3)}
+    monkeypatch.setattr(seeded_plan, "load_config", lambda w: smoke.get_config())
+    monkeypatch.setattr(symmetry_plan, "rescore_with_errors", lambda w: ({}, scored[w]))
+    got = seeded_plan.score_by_style(list(scored), num_resamples=300)
+    assert list(got["test_ood"]) == ["all", "office", "stool"]
+    for style, mask in (("all", np.ones(n, bool)), ("office", styles == "office"),
+                        ("stool", styles == "stool")):
+        r = got["test_ood"][style]
+        assert (r["n"], r["n_objects"]) == (mask.sum(), mask.sum() // 4)
+        for key, e in (("acc_pi_6", plain), ("acc_pi_6_symmetry_aware", symmetric)):
+            want = bootstrap.seeded_interval(e[:, mask], groups=instance[mask],
+                                             num_resamples=300)["acc_pi_6"]
+            assert r[key] == want
+        want = (plain[:, mask] < 30).mean(1) / (base < 30).mean(1)
+        np.testing.assert_allclose(r["ratio"]["per_seed"], want)
+        assert r["ratio"]["value"] == pytest.approx(want.mean())
+        assert r["ratio"]["low"] <= r["ratio"]["value"] <= r["ratio"]["high"]
+        np.testing.assert_allclose(r["ratio_symmetry_aware"]["per_seed"],
+                                   (symmetric[:, mask] < 30).mean(1) / (base < 30).mean(1))
+    assert got["test"]["all"]["ratio"]["value"] == pytest.approx(1.0)
+    table = seeded_plan.format_score_style_table(got)
+    assert "| test_ood | stool | 24 (6) |" in table
+
+
+def test_seeded_score_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
+    _, variant, *_ = runs
+    out = tmp_path / "seeds.md"
+    cmd = [sys.executable, "-m", "experiments.seeded_score", f"--workdirs={','.join(variant)}",
+           f"--output={out}"]
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert set(saved["splits"]) == {"test", "test_ood"} and saved["workdirs"] == variant
+    assert out.read_text().startswith("# One setting over seeds")
+    assert saved["by_style"] == {} and "no by-style table" in run.stderr
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
