@@ -6,9 +6,11 @@ and the confidence's calibration: ECE and accuracy vs coverage), ``report.md``,
 ``test_predictions.npz`` (per image: predicted and true angles, geodesic error, calibrated and
 raw confidence; paired comparisons between runs read it) and PNGs: the Acc-theta curve to 180
 degrees, the best and worst test predictions, the reliability diagram with accuracy vs
-coverage, and (for the method) correspondence maps drawn over test images as in the paper's
-Figure 2a, with the true keypoint marked. MedErr and Acc_pi/6 come with 95% bootstrap
-intervals.
+coverage, the azimuth offsets of every scored split (``azimuth_offsets.png``: quarter-turn and
+half-turn confusions show as peaks) and (for the method) correspondence maps drawn over test
+images as in the paper's Figure 2a, with the true keypoint marked. MedErr and Acc_pi/6 come
+with 95% bootstrap intervals; each split's failures are split into error modes by their
+azimuth offset (``metrics.azimuth_error_modes``).
 
 Before the test split is scored, the confidence is calibrated on the validation split
 (``mvkp_jax.calibration``) and the fit saved as ``<workdir>/calibration.json``, which
@@ -28,11 +30,12 @@ import numpy as np
 from absl import logging
 from scipy import stats
 
-from mvkp_jax import atomic, calibration, report, scoring
+from mvkp_jax import atomic, calibration, plots, report, scoring
 from mvkp_jax import workdir as wd
 from mvkp_jax.data import sources
 from mvkp_jax.inference import PoseEstimator
-from mvkp_jax.metrics import pose_errors_deg, viewpoint_metrics
+from mvkp_jax.metrics import (azimuth_error_modes, azimuth_offsets_deg, pose_errors_deg,
+                              viewpoint_metrics)
 from mvkp_jax.workdir import PREDICTIONS_FILE, load_predictions  # noqa: F401 - experiments/
 
 EVAL_BATCH = 32
@@ -229,7 +232,24 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
         if shifted:
             result["shifted_splits"] = shifted
             markdown += lines
+    markdown += _error_modes(workdir, split, predictions, result)
     return report.write(workdir, result, markdown)
+
+
+def _error_modes(workdir: Path, split: str, predictions: dict[str, np.ndarray],
+                 result: dict[str, Any]) -> str:
+    """Put each scored split's error modes (``metrics.azimuth_error_modes``; the shifted
+    splits' from their saved predictions) into ``result["error_modes"]``, draw their azimuth
+    offsets (``report/azimuth_offsets.png``) and return the markdown table."""
+    shifted = result.get("shifted_splits", {})
+    scored = {split: predictions, **{name: load_predictions(workdir, name) for name in shifted}}
+    result["error_modes"] = {name: azimuth_error_modes(p["predicted"], p["true"])
+                             for name, p in scored.items()}
+    path = plots.plot_azimuth_offsets(
+        {name: azimuth_offsets_deg(p["predicted"], p["true"]) for name, p in scored.items()},
+        wd.report_dir(workdir) / "azimuth_offsets.png")
+    result["plots"].append(str(path.relative_to(workdir)))
+    return report.error_modes_markdown(result["error_modes"])
 
 
 def confidence_report(conf: np.ndarray, raw: np.ndarray, errors: np.ndarray,

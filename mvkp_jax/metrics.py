@@ -117,6 +117,50 @@ def symmetric_pose_errors_deg(pred_angles: ArrayLike, gt_angles: ArrayLike,
     return out
 
 
+def azimuth_offsets_deg(pred_angles: ArrayLike, gt_angles: ArrayLike) -> np.ndarray:
+    """Predicted minus true azimuth, wrapped to [-180, 180) degrees.
+
+    Args:
+      pred_angles, gt_angles: (B, 3) azimuth, elevation, tilt in degrees.
+    Returns:
+      (B,) signed offsets in degrees.
+    """
+    pred = _angles("pred_angles", pred_angles)
+    gt = _angles("gt_angles", gt_angles)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred_angles {pred.shape} and gt_angles {gt.shape} differ in shape")
+    return np.mod(pred[:, 0] - gt[:, 0] + 180.0, 360.0) - 180.0
+
+
+# The error modes of ``azimuth_error_modes``, in order: a failure's azimuth offset rounded to
+# the nearest quarter turn (0, 1 or 2) names its mode.
+ERROR_MODES = ("correct", "failed_near", "failed_quarter_turn", "failed_half_turn")
+
+
+def azimuth_error_modes(pred_angles: ArrayLike, gt_angles: ArrayLike) -> dict[str, float]:
+    """How the images split into the correct ones (geodesic error below pi/6) and the
+    failures by their azimuth offset to the nearest quarter turn: near the true azimuth
+    (offset below 45 degrees: elevation, tilt or a near miss), a quarter turn (45-135: a
+    side taken for the front or back) or a half turn (135 or more: front and back swapped).
+    Whole-turn confusions are what a model with no cue of the object's front makes, so they
+    tell shape and symmetry errors from imprecision.
+
+    Args:
+      pred_angles, gt_angles: (B, 3) degrees, B >= 1.
+    Returns:
+      {"n": B, and each of ``ERROR_MODES``: its fraction of the B images (they sum to 1)}.
+    """
+    offsets = np.abs(azimuth_offsets_deg(pred_angles, gt_angles))
+    if not offsets.size:
+        raise ValueError("azimuth_error_modes needs at least one image")
+    failed = pose_errors_deg(pred_angles, gt_angles) >= ACC_THRESHOLDS_DEG["acc_pi_6"]
+    turns = np.where(offsets < 45.0, 0, np.where(offsets < 135.0, 1, 2))
+    out: dict[str, float] = {"n": int(offsets.size), "correct": float(np.mean(~failed))}
+    for k, name in enumerate(ERROR_MODES[1:]):
+        out[name] = float(np.mean(failed & (turns == k)))
+    return out
+
+
 def viewpoint_metrics(
     errors_deg: ArrayLike, thresholds_deg: ArrayLike | None = None
 ) -> dict[str, object]:

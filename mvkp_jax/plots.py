@@ -94,6 +94,28 @@ def plot_acc_curves(curves: Mapping[str, Mapping[str, Sequence[float]]], path: s
     return _save(fig, path)
 
 
+def plot_azimuth_offsets(offsets: Mapping[str, Sequence[float]], path: str | Path, *,
+                         title: str = "Azimuth offset, predicted minus true") -> Path:
+    """Histograms of signed azimuth offsets in degrees, ``{split: (B,) offsets}``, each
+    normalised to its split's image count so that splits of any size compare; quarter-turn
+    and half-turn confusions show as peaks at +-90 and +-180."""
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    bins = np.arange(-180.0, 180.1, 7.5)
+    for name, values in offsets.items():
+        values = np.asarray(values, dtype=np.float64)
+        ax.hist(values, bins=bins, weights=np.full(values.size, 1.0 / max(values.size, 1)),
+                histtype="step", lw=1.3, label=f"{name} (n={values.size})")
+    for deg in (-90, 90):
+        ax.axvline(deg, color="0.8", lw=0.8, zorder=0)
+    ax.set(xlabel="azimuth offset (degrees)", ylabel="fraction of images", xlim=(-180, 180),
+           title=title)
+    ax.set_yscale("log")
+    ax.set_xticks(range(-180, 181, 45))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def plot_metric_vs(xs: Sequence[float], series: Mapping[str, Sequence[float]],
                    path: str | Path, *, xlabel: str, title: str,
                    intervals: Mapping[str, Sequence[Sequence[float] | None]] | None = None

@@ -14,7 +14,7 @@ import numpy as np
 from mvkp_jax import calibration, plots
 from mvkp_jax import workdir as wd
 from mvkp_jax.keypoints import get_schema
-from mvkp_jax.metrics import format_metrics_table
+from mvkp_jax.metrics import ERROR_MODES, format_metrics_table
 
 NUM_BEST_WORST = 6
 NUM_OVERLAYS = 2
@@ -101,6 +101,18 @@ def shifted_markdown(test_metrics: Mapping[str, Any], scored: Mapping[str, Any])
             "is the fraction of images whose model has such a symmetry.\n")
     return ("\nShifted test splits (test_ood: held-out styles; test_appearance: "
             "held-out textures, lights and photographs):\n\n" + "\n".join(rows) + "\n" + note)
+
+
+def error_modes_markdown(modes: Mapping[str, Mapping[str, float]]) -> str:
+    """The table of each scored split's error modes (``metrics.azimuth_error_modes``)."""
+    head = ("| split | n | correct | failed, azimuth near | failed, quarter turn | "
+            "failed, half turn |\n|---|---:|---:|---:|---:|---:|\n")
+    rows = "".join(f"| {split} | {m['n']} | "
+                   + " | ".join(f"{m[k]:.3f}" for k in ERROR_MODES) + " |\n"
+                   for split, m in modes.items())
+    return ("\nError modes (fractions of each split's images; a failure, error >= pi/6, by its "
+            "azimuth offset to the nearest quarter turn; plain labels, not up to symmetry; "
+            "`azimuth_offsets.png`):\n\n" + head + rows)
 
 
 def plot_split(name: str, images: np.ndarray, predictions: Mapping[str, np.ndarray],

@@ -204,6 +204,35 @@ def test_azimuth_view_bin_is_centred_on_zero():
         metrics.azimuth_view_bin(0.0, 0)
 
 
+def test_azimuth_offsets_wrap_to_plus_minus_180():
+    gt = np.array([[350.0, 0, 0], [10.0, 0, 0], [0.0, 0, 0], [90.0, 20, 5]])
+    pred = np.array([[10.0, 0, 0], [350.0, 0, 0], [180.0, 0, 0], [0.0, 20, 5]])
+    np.testing.assert_allclose(metrics.azimuth_offsets_deg(pred, gt), [20, -20, -180, -90])
+    with pytest.raises(ValueError, match="differ in shape"):
+        metrics.azimuth_offsets_deg(pred[:2], gt)
+
+
+def test_azimuth_error_modes_by_hand():
+    """Pure azimuth errors at zero elevation and tilt (geodesic error = offset), and one
+    failure by elevation alone: each image's mode derived by hand."""
+    gt = np.zeros((8, 3))
+    gt[:, 0] = [0, 100, 200, 300, 10, 45, 170, 250]
+    offsets = [10, -40, 91, -134, 136, 180, 0, 29.9]   # az offset of each prediction
+    pred = gt.copy()
+    pred[:, 0] += offsets
+    pred[6, 1] = 50.0                                  # 50 deg elevation error, azimuth right
+    # correct: 10, 29.9; near: -40 (error 40), the elevation miss; quarter: 91, -134;
+    # half: 136, 180.
+    modes = metrics.azimuth_error_modes(pred, gt)
+    assert modes == pytest.approx({"n": 8, "correct": 2 / 8, "failed_near": 2 / 8,
+                                   "failed_quarter_turn": 2 / 8, "failed_half_turn": 2 / 8})
+    assert sum(modes[k] for k in metrics.ERROR_MODES) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="at least one image"):
+        metrics.azimuth_error_modes(np.zeros((0, 3)), np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        metrics.azimuth_error_modes(np.full((1, 3), np.nan), np.zeros((1, 3)))
+
+
 def test_voc_average_precision_by_hand():
     # mrec = [0, .25, .5, .5, .75, 1], envelope of [0, 1, .5, .8, .3, 0] = [1, 1, .8, .8, .3, 0]:
     # .25 * 1 + .25 * .8 + .25 * .3 + .25 * 0 = 0.525.

@@ -18,7 +18,7 @@ from mvkp_jax.data.sources import prepare_data
 from mvkp_jax.evaluation import load_predictions
 from mvkp_jax.experiment import restore_model
 from mvkp_jax.inference import PoseEstimator
-from mvkp_jax.metrics import pose_errors_deg
+from mvkp_jax.metrics import azimuth_error_modes, pose_errors_deg
 from mvkp_jax.model_config import encoder_config, pose_bins, pose_model_config
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
@@ -51,6 +51,15 @@ def test_report_files_and_metrics(trained):
         assert (workdir / rel).stat().st_size > 1000, rel
     assert "| chair |" in (workdir / "report" / "report.md").read_text()
     per_image = load_predictions(workdir)
+    # Error modes of every scored split, from its saved predictions, and their picture.
+    assert set(report["error_modes"]) == {"test", *report["shifted_splits"]}
+    for split, modes in report["error_modes"].items():
+        saved = load_predictions(workdir, split)
+        assert modes == azimuth_error_modes(saved["predicted"], saved["true"])
+        assert modes["correct"] == pytest.approx(np.mean(saved["error_deg"] < 30))
+    assert "report/azimuth_offsets.png" in report["plots"]
+    assert "| test_ood |" in (workdir / "report" / "report.md").read_text().split(
+        "Error modes")[1]
     assert per_image["error_deg"].shape == (metrics["n"],)
     assert np.median(per_image["error_deg"]) == pytest.approx(metrics["med_err"])
     np.testing.assert_allclose(per_image["error_deg"],
