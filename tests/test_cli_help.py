@@ -13,7 +13,7 @@ from mvkp_jax import runtime
 REPO = Path(__file__).resolve().parents[1]
 MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "report",
            "compare_losses", "capacity_sweep", "flip_gain", "symmetry_gap", "rescore",
-           "seeded_compare", "seeded_score"]
+           "seeded_compare", "seeded_score", "fit_gap"]
 
 
 def _docstring_lines(source: str) -> list[str]:

@@ -97,6 +97,24 @@ def test_report_scores_up_to_the_models_symmetry(trained):
     assert "up to symmetry" in (workdir / "report" / "report.md").read_text()
 
 
+def test_fit_gap_scores_as_the_report_and_writes_nothing(trained):
+    """``fit_gap`` over a whole split gives the report's own scores of it, and leaves the
+    workdir as it was."""
+    from experiments import fit_gap_plan
+
+    config, workdir, report = trained
+    before = {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()}
+    got = fit_gap_plan.fit_gap(workdir, ["train", "test"], sample_size=100_000)
+    metrics = report["per_class"]["chair"]
+    assert got["test"]["n"] == metrics["n"]
+    assert got["test"]["metrics"]["acc_pi_6"] == pytest.approx(metrics["acc_pi_6"])
+    assert got["test"]["metrics"]["med_err"] == pytest.approx(metrics["med_err"], abs=1e-3)
+    assert got["train"]["n"] == len(prepare_data(config, workdir).train)
+    assert got["train"]["minus_last"]["acc_pi_6"]["difference"] == pytest.approx(
+        got["train"]["metrics"]["acc_pi_6"] - metrics["acc_pi_6"])
+    assert {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()} == before
+
+
 def test_rerun_of_a_finished_workdir_trains_nothing(trained):
     config, workdir, _ = trained
     before = len(read_metrics(workdir))
