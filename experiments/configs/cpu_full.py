@@ -1,5 +1,10 @@
 """The best model this 2-core machine trains in about two hours.
 
+Session 25 (RESULTS.md, "cpu_full with two seeds"; seeds 0 and 1, 96 px, one view per
+chair): in-family Acc_pi/6 0.706 [0.671, 0.739] (720 chairs); held-out styles 0.590 [0.523,
+0.660] of in-family, 0.716 [0.652, 0.788] up to symmetry (1,200 chairs). On its own training
+images it scores only 0.80-0.81 (``experiments.fit_gap``): at this budget the model underfits.
+
 Session 24 (RESULTS.md, "cpu_full on 1,200 held-out-style chairs"; one seed, 96 px, one view
 per chair): in-family Acc_pi/6 0.697 [0.664, 0.729] (720 chairs); held-out styles 0.627
 [0.580, 0.680] of in-family, 0.751 [0.702, 0.807] up to symmetry (1,200 chairs).
