@@ -219,10 +219,12 @@ def _by_style(runs: Sequence[str], cells, arms: dict[str, slice] | None, num_res
                 e = np.stack([getattr(errors[split], kind)[mask] for errors in scored])
                 entry[key] = cells(e, groups)
                 if "test" in scored[0]:
-                    ratios = {arm: _style_ratio(e[rows], scored[rows], kind, groups,
-                                                scored[0]["test"].instances, num_resamples)
-                              for arm, rows in (arms or {"": slice(None)}).items()}
-                    entry[ratio_key] = ratios if arms else ratios[""]
+                    def ratio(rows, e=e, kind=kind, groups=groups):
+                        return _style_ratio(e[rows], scored[rows], kind, groups,
+                                            scored[0]["test"].instances, num_resamples)
+
+                    entry[ratio_key] = (ratio(slice(None)) if arms is None else
+                                        {arm: ratio(rows) for arm, rows in arms.items()})
             out[split][style] = entry
     return out
 
