@@ -11,8 +11,9 @@ data set's ``--splits``; the last is the one the others are compared with), a se
 of ``--num_images`` images is scored with the workdir's model as ``PoseEstimator`` loads it
 (test-time flip and calibration as configured): Acc_pi/6 and MedErr with 95% intervals over
 the objects shown, each split's Acc_pi/6 minus the last split's (each resampled on its own),
-and the error modes (``metrics.azimuth_error_modes``: correct, or failed with the azimuth
-near, a quarter turn or a half turn off). Training images are scored as rendered, without
+and the error modes (``metrics.azimuth_error_modes``: correct, or failed near, as the
+depth-reversal twin, an exact or other quarter turn, an exact or other half turn, each with
+its chance rate). ``--predictions_dir`` also saves the per-image predictions. Training images are scored as rendered, without
 the augmentations of training. Nothing is written into the workdirs; ``--output`` and its
 ``.json`` twin are written atomically (existing files only with ``--overwrite``).
 """
@@ -24,8 +25,8 @@ import sys
 from absl import app, flags
 
 from experiments import cli
-from experiments.fit_gap_plan import fit_gap, format_table
-from mvkp_jax import runtime
+from experiments.fit_gap_plan import fit_gap, format_table, predictions_path
+from mvkp_jax import atomic, runtime
 from mvkp_jax.data.synthetic_format import ALL_SPLITS
 
 _WORKDIRS = flags.DEFINE_list("workdirs", None, "Trained and evaluated workdirs.",
@@ -37,6 +38,10 @@ _NUM_IMAGES = flags.DEFINE_integer("num_images", 720, "Images sampled from each 
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of the samples.")
 _OUTPUT = flags.DEFINE_string("output", "fit_gap.md", "Markdown table to write (and .json).")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace existing output files.")
+_PREDICTIONS_DIR = flags.DEFINE_string(
+    "predictions_dir", "", "Also save each workdir's per-image predictions of each split to "
+    "<dir>/<k>_<workdir name>/<split>.npz (predicted, true, error_deg, instance, index: the "
+    "sampled images' indices in the split); '' saves none.")
 flags.adopt_module_key_flags(cli)  # --verbose in --help
 
 
@@ -49,6 +54,12 @@ def main(argv):
                              f"{_SPLITS.value}")
     outputs = cli.table_outputs(_OUTPUT.value, _OVERWRITE.value)
     cli.existing_workdirs(_WORKDIRS.value)
+    saved = [predictions_path(_PREDICTIONS_DIR.value, i, w, s)
+             for i, w in enumerate(_WORKDIRS.value, 1) for s in _SPLITS.value
+             ] if _PREDICTIONS_DIR.value else []
+    if not _OVERWRITE.value and any(p.exists() for p in saved):
+        raise app.UsageError(f"{next(p for p in saved if p.exists())} exists (--overwrite "
+                             "replaces it)")
     runtime.enable_compilation_cache()
     runtime.quiet_library_logs()
     results = {}
@@ -56,9 +67,14 @@ def main(argv):
         print(f"[{i}/{len(_WORKDIRS.value)}] {workdir}", file=sys.stderr, flush=True)
         try:
             results[workdir] = fit_gap(workdir, _SPLITS.value, sample_size=_NUM_IMAGES.value,
-                                       seed=_SEED.value)
+                                       seed=_SEED.value, keep_predictions=bool(saved))
         except (ValueError, FileNotFoundError) as err:
             raise app.UsageError(f"{workdir}: {err}") from err
+        for split, scored in results[workdir].items():
+            if saved:
+                path = predictions_path(_PREDICTIONS_DIR.value, i, workdir, split)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic.save_npz(path, scored.pop("predictions"))
     cli.write_table(outputs, {"splits": _SPLITS.value, "num_images": _NUM_IMAGES.value,
                               "seed": _SEED.value, "results": results},
                     "Fit to the training images against held-out ones", format_table(results))

@@ -19,6 +19,7 @@ from mvkp_jax import bootstrap, scoring
 from mvkp_jax import workdir as wd
 from mvkp_jax.data import sources
 from mvkp_jax.metrics import ERROR_MODES, azimuth_error_modes
+from mvkp_jax.report import MODE_LABELS, error_modes_cells
 
 SplitLoader = Callable[[str], dict[str, np.ndarray]]
 
@@ -35,11 +36,14 @@ def sample_indices(num_images: int, sample_size: int, seed: int) -> np.ndarray:
 
 
 def score_splits(predict_fn: scoring.PredictFn, load_split: SplitLoader, splits: Sequence[str],
-                 *, sample_size: int, seed: int = 0) -> dict[str, dict[str, Any]]:
+                 *, sample_size: int, seed: int = 0, keep_predictions: bool = False
+                 ) -> dict[str, dict[str, Any]]:
     """Each split's sample scored: {split: {"n", "n_objects" (None: not known), "metrics"
     (``scoring.evaluate``'s, with 95% intervals over the objects), "error_modes"
     (``metrics.azimuth_error_modes``), "minus_last" (this split's Acc_pi/6 and MedErr minus
-    the last split's, ``bootstrap.independent_difference``; absent on the last)}}."""
+    the last split's, ``bootstrap.independent_difference``; absent on the last)}}. With
+    ``keep_predictions`` each split also holds "predictions": ``scoring.evaluate``'s per-image
+    arrays (B,) / (B, 3) and "index", the sampled images' indices in the split (B,)."""
     if not splits:
         raise ValueError("give at least one split")
     scored, errors = {}, {}
@@ -58,6 +62,8 @@ def score_splits(predict_fn: scoring.PredictFn, load_split: SplitLoader, splits:
                          "metrics": metrics,
                          "error_modes": azimuth_error_modes(predictions["predicted"],
                                                             predictions["true"])}
+        if keep_predictions:
+            scored[split]["predictions"] = {**predictions, "index": idx}
     last = splits[-1]
     for split in splits[:-1]:
         (a, ga), (b, gb) = errors[split], errors[last]
@@ -68,8 +74,8 @@ def score_splits(predict_fn: scoring.PredictFn, load_split: SplitLoader, splits:
     return scored
 
 
-def fit_gap(workdir: str | Path, splits: Sequence[str], *, sample_size: int, seed: int = 0
-            ) -> dict[str, dict[str, Any]]:
+def fit_gap(workdir: str | Path, splits: Sequence[str], *, sample_size: int, seed: int = 0,
+            keep_predictions: bool = False) -> dict[str, dict[str, Any]]:
     """``score_splits`` of a trained workdir's model on its own data's ``splits``."""
     from mvkp_jax.evaluation import estimator_predict_fn
     from mvkp_jax.inference import PoseEstimator
@@ -81,15 +87,21 @@ def fit_gap(workdir: str | Path, splits: Sequence[str], *, sample_size: int, see
     estimator = PoseEstimator.from_checkpoint(workdir)
     return score_splits(estimator_predict_fn(estimator),
                         lambda split: sources.load_split(config, workdir, split), splits,
-                        sample_size=sample_size, seed=seed)
+                        sample_size=sample_size, seed=seed,
+                        keep_predictions=keep_predictions)
+
+
+def predictions_path(folder: str | Path, index: int, workdir: str | Path, split: str) -> Path:
+    """Where ``fit_gap --predictions_dir`` writes workdir number ``index`` (from 1)'s split."""
+    return Path(folder) / f"{index}_{Path(workdir).resolve().name}" / f"{split}.npz"
 
 
 def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: per workdir and split the sample's Acc_pi/6 and MedErr (95% intervals over
     the objects), its error modes and its difference to the workdir's last split."""
     lines = ["| workdir | split | n (objects) | Acc_pi/6 | MedErr | Acc_pi/6 minus last split | "
-             + " | ".join(m.replace("_", " ") for m in ERROR_MODES) + " |",
-             "|---|---|---:|---:|---:|---:|" + "---:|" * len(ERROR_MODES)]
+             + " | ".join(MODE_LABELS[m] for m in (*ERROR_MODES, "whole_turn")) + " |",
+             "|---|---|---:|---:|---:|---:|" + "---:|" * (len(ERROR_MODES) + 1)]
     for workdir, splits in results.items():
         for split, r in splits.items():
             m, ci = r["metrics"], r["metrics"].get("ci95", {})
@@ -97,7 +109,7 @@ def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
             acc = _with_interval(m["acc_pi_6"], ci.get("acc_pi_6"), ".3f")
             med = _with_interval(m["med_err"], ci.get("med_err"), ".1f")
             minus = symmetry_plan.difference_cell(r.get("minus_last", {}).get("acc_pi_6"))
-            modes = " | ".join(f"{r['error_modes'][k]:.3f}" for k in ERROR_MODES)
+            modes = " | ".join(error_modes_cells(r["error_modes"]))
             lines.append(f"| {workdir} | {split} | {r['n']}{objects} | {acc} | {med} | "
                          f"{minus} | {modes} |")
     return "\n".join(lines) + "\n"

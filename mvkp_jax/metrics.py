@@ -132,32 +132,74 @@ def azimuth_offsets_deg(pred_angles: ArrayLike, gt_angles: ArrayLike) -> np.ndar
     return np.mod(pred[:, 0] - gt[:, 0] + 180.0, 360.0) - 180.0
 
 
-# The error modes of ``azimuth_error_modes``, in order: a failure's azimuth offset rounded to
-# the nearest quarter turn (0, 1 or 2) names its mode.
-ERROR_MODES = ("correct", "failed_near", "failed_quarter_turn", "failed_half_turn")
+# The error modes of ``azimuth_error_modes``, in order. A failure (geodesic error >= pi/6)
+# whose azimuth offset is below NEAR_DEG is "near" (elevation, tilt or a near miss); the others
+# are whole-turn failures, named by the first rule that holds: the depth-reversal twin (azimuth
+# within WINDOW_DEG of 180 - a, the pose whose mirror image looks alike under near-orthographic
+# projection), an exact quarter turn (offset within WINDOW_DEG of +-90), an exact half turn
+# (within WINDOW_DEG of 180), else the rest of its quarter-turn (45-135) or half-turn bin.
+ERROR_MODES = ("correct", "failed_near", "failed_depth_reversal", "failed_quarter_exact",
+               "failed_quarter_other", "failed_half_exact", "failed_half_other")
+FAILURE_MODES = ERROR_MODES[1:]
+# The modes that the whole-turn target counts: a model that has no cue of the object's front.
+WHOLE_TURN_MODES = ("failed_depth_reversal", "failed_quarter_exact", "failed_half_exact")
+NEAR_DEG = 45.0
+WINDOW_DEG = 20.0
+# Offsets at which a random prediction's mode is integrated (half-degree midpoints).
+_CHANCE_OFFSETS = np.arange(-180.0, 180.0, 0.5) + 0.25
 
 
-def azimuth_error_modes(pred_angles: ArrayLike, gt_angles: ArrayLike) -> dict[str, float]:
+def _wrap_deg(x: np.ndarray) -> np.ndarray:
+    return np.mod(x + 180.0, 360.0) - 180.0
+
+
+def _failure_mode_index(offsets: np.ndarray, true_azimuth: np.ndarray) -> np.ndarray:
+    """Index into ``FAILURE_MODES`` of failures at signed azimuth ``offsets`` (any shape)
+    whose true azimuth is ``true_azimuth`` (broadcast against it), by the rules above."""
+    mag = np.abs(offsets)
+    twin = np.abs(_wrap_deg(true_azimuth + offsets - (180.0 - true_azimuth))) <= WINDOW_DEG
+    quarter = mag < 135.0
+    rules = [mag < NEAR_DEG, twin, np.abs(mag - 90.0) <= WINDOW_DEG,
+             quarter, mag >= 180.0 - WINDOW_DEG]
+    # np.select takes the first rule that holds; what none takes is the half turn's rest.
+    return np.select(rules, [0, 1, 2, 3, 4], default=5)
+
+
+def azimuth_error_modes(pred_angles: ArrayLike, gt_angles: ArrayLike) -> dict[str, object]:
     """How the images split into the correct ones (geodesic error below pi/6) and the
-    failures by their azimuth offset to the nearest quarter turn: near the true azimuth
-    (offset below 45 degrees: elevation, tilt or a near miss), a quarter turn (45-135: a
-    side taken for the front or back) or a half turn (135 or more: front and back swapped).
-    Whole-turn confusions are what a model with no cue of the object's front makes, so they
-    tell shape and symmetry errors from imprecision.
+    failure modes ``FAILURE_MODES`` by their azimuth offset (rules in ``ERROR_MODES``' comment).
+    Whole-turn confusions are what a model with no cue of the object's front makes, and the
+    depth-reversal twin what one that confuses left and right parts makes, so they tell shape
+    and symmetry errors from imprecision.
+
+    Each failure mode comes with its chance rate: the fraction of the images that would fall
+    in it if every failed image had kept its true azimuth but got a uniformly random azimuth
+    offset (per image, the share of the circle the rules give that mode, averaged). A mode far
+    above its chance rate is a systematic confusion.
 
     Args:
       pred_angles, gt_angles: (B, 3) degrees, B >= 1.
     Returns:
-      {"n": B, and each of ``ERROR_MODES``: its fraction of the B images (they sum to 1)}.
+      {"n": B, each of ``ERROR_MODES``: its fraction of the B images (they sum to 1),
+       "whole_turn": the sum over ``WHOLE_TURN_MODES``, "chance": {each failure mode and
+       "whole_turn": its chance fraction of the B images (the failure modes' sum to the failed
+       fraction)}}.
     """
-    offsets = np.abs(azimuth_offsets_deg(pred_angles, gt_angles))
+    offsets = azimuth_offsets_deg(pred_angles, gt_angles)
     if not offsets.size:
         raise ValueError("azimuth_error_modes needs at least one image")
+    true_az = _angles("gt_angles", gt_angles)[:, 0]
     failed = pose_errors_deg(pred_angles, gt_angles) >= ACC_THRESHOLDS_DEG["acc_pi_6"]
-    turns = np.where(offsets < 45.0, 0, np.where(offsets < 135.0, 1, 2))
-    out: dict[str, float] = {"n": int(offsets.size), "correct": float(np.mean(~failed))}
-    for k, name in enumerate(ERROR_MODES[1:]):
-        out[name] = float(np.mean(failed & (turns == k)))
+    mode = _failure_mode_index(offsets, true_az)
+    out: dict[str, object] = {"n": int(offsets.size), "correct": float(np.mean(~failed))}
+    for k, name in enumerate(FAILURE_MODES):
+        out[name] = float(np.mean(failed & (mode == k)))
+    out["whole_turn"] = float(sum(out[m] for m in WHOLE_TURN_MODES))
+    random_modes = _failure_mode_index(_CHANCE_OFFSETS[None, :], true_az[failed][:, None])
+    chance = {name: float(np.sum(random_modes == k) / (_CHANCE_OFFSETS.size * offsets.size))
+              for k, name in enumerate(FAILURE_MODES)}
+    chance["whole_turn"] = float(sum(chance[m] for m in WHOLE_TURN_MODES))
+    out["chance"] = chance
     return out
 
 

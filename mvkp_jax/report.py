@@ -103,16 +103,34 @@ def shifted_markdown(test_metrics: Mapping[str, Any], scored: Mapping[str, Any])
             "held-out textures, lights and photographs):\n\n" + "\n".join(rows) + "\n" + note)
 
 
-def error_modes_markdown(modes: Mapping[str, Mapping[str, float]]) -> str:
+MODE_LABELS = {"correct": "correct", "failed_near": "near", "failed_depth_reversal":
+               "twin 180 - a", "failed_quarter_exact": "quarter, exact", "failed_quarter_other":
+               "quarter, other", "failed_half_exact": "half, exact", "failed_half_other":
+               "half, other", "whole_turn": "whole turns"}
+
+
+def error_modes_cells(m: Mapping[str, Any]) -> list[str]:
+    """One split's error-mode cells (``metrics.azimuth_error_modes``), in ``ERROR_MODES``
+    order and then the whole turns; a failure mode's chance rate follows in parentheses."""
+    chance = m.get("chance", {})
+    return [f"{m[k]:.3f}" + (f" ({chance[k]:.3f})" if k in chance else "")
+            for k in (*ERROR_MODES, "whole_turn")]
+
+
+def error_modes_markdown(modes: Mapping[str, Mapping[str, Any]]) -> str:
     """The table of each scored split's error modes (``metrics.azimuth_error_modes``)."""
-    head = ("| split | n | correct | failed, azimuth near | failed, quarter turn | "
-            "failed, half turn |\n|---|---:|---:|---:|---:|---:|\n")
-    rows = "".join(f"| {split} | {m['n']} | "
-                   + " | ".join(f"{m[k]:.3f}" for k in ERROR_MODES) + " |\n"
+    labels = [MODE_LABELS[k] for k in (*ERROR_MODES, "whole_turn")]
+    head = ("| split | n | " + " | ".join(labels) + " |\n|---|---:|"
+            + "---:|" * len(labels) + "\n")
+    rows = "".join(f"| {split} | {m['n']} | " + " | ".join(error_modes_cells(m)) + " |\n"
                    for split, m in modes.items())
-    return ("\nError modes (fractions of each split's images; a failure, error >= pi/6, by its "
-            "azimuth offset to the nearest quarter turn; plain labels, not up to symmetry; "
-            "`azimuth_offsets.png`):\n\n" + head + rows)
+    return ("\nError modes (fractions of each split's images, plain labels, not up to symmetry; "
+            "in parentheses, the fraction a failure with a random azimuth offset would give). "
+            "A failure (error >= pi/6) off by under 45 degrees in azimuth is near; the others "
+            "are, by the first rule that holds, the depth-reversal twin (within 20 degrees of "
+            "180 - a), an exact quarter turn (within 20 of +-90), an exact half turn (within 20 "
+            "of 180), or the rest of their quarter-turn (45-135) or half-turn bin. Whole turns: "
+            "twin + exact quarter + exact half (`azimuth_offsets.png`):\n\n" + head + rows)
 
 
 def plot_split(name: str, images: np.ndarray, predictions: Mapping[str, np.ndarray],

@@ -61,10 +61,15 @@ def test_score_splits_by_hand():
     assert r["metrics"]["med_err"] == pytest.approx(np.median(train_err), abs=1e-6)
     test_err = splits["test"]["offset"]
     assert got["test"]["n"] == 6 and got["test"]["metrics"]["acc_pi_6"] == pytest.approx(2 / 6)
-    # test: 40 near, 100 and 60 quarter turns, 180 a half turn, 5 and 20 correct
-    assert got["test"]["error_modes"] == pytest.approx(
-        {"n": 6, "correct": 2 / 6, "failed_near": 1 / 6, "failed_quarter_turn": 2 / 6,
-         "failed_half_turn": 1 / 6})
+    # test (true azimuths 184, 342, 52, 342, 112, 152): 40 near, 100 an exact quarter turn
+    # (pred 82, twin 198), 60 another quarter turn (pred 172, twin 68), 180 an exact half turn
+    # (pred 162, twin 198), 5 and 20 correct
+    modes = dict(got["test"]["error_modes"])
+    modes.pop("chance")
+    assert modes == pytest.approx(
+        {"n": 6, "correct": 2 / 6, "failed_near": 1 / 6, "failed_depth_reversal": 0.0,
+         "failed_quarter_exact": 1 / 6, "failed_quarter_other": 1 / 6,
+         "failed_half_exact": 1 / 6, "failed_half_other": 0.0, "whole_turn": 2 / 6})
     want = bootstrap.independent_difference(train_err, test_err, groups_a=idx // 2,
                                             groups_b=np.arange(6) // 2)["acc_pi_6"]
     d = r["minus_last"]["acc_pi_6"]
@@ -72,7 +77,12 @@ def test_score_splits_by_hand():
     assert (d["low"], d["high"]) == pytest.approx((want["low"], want["high"]))
     assert "minus_last" not in got["test"]
     table = fit_gap_plan.format_table({"run": got})
-    assert "| run | test | 6 (3) | 0.333 [" in table and "| 0.333 | 0.167 | 0.333 | 0.167 |" in table
+    assert "| run | test | 6 (3) | 0.333 [" in table and "| 0.333 | 0.167 (" in table
+    assert "predictions" not in got["test"]
+    kept = fit_gap_plan.score_splits(predict, load, ["test"], sample_size=6,
+                                     keep_predictions=True)["test"]["predictions"]
+    np.testing.assert_array_equal(kept["index"], np.arange(6))
+    np.testing.assert_allclose(kept["error_deg"], test_err, atol=1e-6)
 
 
 def test_score_splits_refuses_empty_input():

@@ -215,22 +215,49 @@ def test_azimuth_offsets_wrap_to_plus_minus_180():
 def test_azimuth_error_modes_by_hand():
     """Pure azimuth errors at zero elevation and tilt (geodesic error = offset), and one
     failure by elevation alone: each image's mode derived by hand."""
-    gt = np.zeros((8, 3))
-    gt[:, 0] = [0, 100, 200, 300, 10, 45, 170, 250]
-    offsets = [10, -40, 91, -134, 136, 180, 0, 29.9]   # az offset of each prediction
+    gt = np.zeros((10, 3))
+    gt[:, 0] = [0, 100, 30, 200, 300, 10, 45, 170, 250, 0]
+    offsets = [10, -40, 120, 91, -134, 136, 180, 0, 29.9, 180]  # az offset of each prediction
     pred = gt.copy()
     pred[:, 0] += offsets
-    pred[6, 1] = 50.0                                  # 50 deg elevation error, azimuth right
-    # correct: 10, 29.9; near: -40 (error 40), the elevation miss; quarter: 91, -134;
-    # half: 136, 180.
+    pred[7, 1] = 50.0                                  # 50 deg elevation error, azimuth right
+    # correct: 10, 29.9; near: -40 (error 40), the elevation miss; twin: 30 -> 150 = 180 - 30,
+    # 0 -> 180 (also a half turn: the twin's rule comes first); exact quarter: 200 -> 291
+    # (the twin would be 340); other quarter: 300 -> 166 (twin 240); other half: 10 -> 146
+    # (twin 170, 24 away); exact half: 45 -> 225 (twin 135).
     modes = metrics.azimuth_error_modes(pred, gt)
-    assert modes == pytest.approx({"n": 8, "correct": 2 / 8, "failed_near": 2 / 8,
-                                   "failed_quarter_turn": 2 / 8, "failed_half_turn": 2 / 8})
+    chance = modes.pop("chance")
+    assert modes == pytest.approx({
+        "n": 10, "correct": 0.2, "failed_near": 0.2, "failed_depth_reversal": 0.2,
+        "failed_quarter_exact": 0.1, "failed_quarter_other": 0.1, "failed_half_exact": 0.1,
+        "failed_half_other": 0.1, "whole_turn": 0.4})
     assert sum(modes[k] for k in metrics.ERROR_MODES) == pytest.approx(1.0)
+    assert sum(chance[k] for k in metrics.FAILURE_MODES) == pytest.approx(0.8)
+    assert chance["whole_turn"] == pytest.approx(
+        sum(chance[k] for k in metrics.WHOLE_TURN_MODES))
     with pytest.raises(ValueError, match="at least one image"):
         metrics.azimuth_error_modes(np.zeros((0, 3)), np.zeros((0, 3)))
     with pytest.raises(ValueError, match="finite"):
         metrics.azimuth_error_modes(np.full((1, 3), np.nan), np.zeros((1, 3)))
+
+
+def test_azimuth_error_mode_chance_rates_by_arc_lengths():
+    """One failure at true azimuth 30: its twin arc is offsets [100, 140]. The circle's arcs
+    by the rules, derived by hand: near (-45, 45) 90 degrees; twin 40; exact quarter
+    [70, 110] u [-110, -70] less the twin's [100, 110]: 70; other quarter [45, 70) u (110,
+    135) on both sides less the twin's (110, 135): 75; exact half |o| >= 160: 40; other half
+    [135, 160) on both sides less the twin's [135, 140]: 45 (sum 360)."""
+    gt = np.array([[30.0, 0, 0]])
+    pred = np.array([[150.0, 0, 0]])
+    chance = metrics.azimuth_error_modes(pred, gt)["chance"]
+    expected = {"failed_near": 90, "failed_depth_reversal": 40, "failed_quarter_exact": 70,
+                "failed_quarter_other": 75, "failed_half_exact": 40, "failed_half_other": 45}
+    assert {k: chance[k] for k in expected} == pytest.approx(
+        {k: v / 360 for k, v in expected.items()})
+    assert chance["whole_turn"] == pytest.approx(150 / 360)
+    # A correct image has no chance share: a set of 1 failure and 1 success halves them.
+    both = metrics.azimuth_error_modes(np.vstack([pred, gt]), np.vstack([gt, gt]))["chance"]
+    assert both["failed_near"] == pytest.approx(45 / 360)
 
 
 def test_voc_average_precision_by_hand():
