@@ -24,6 +24,8 @@ LEGACY_DEFAULTS = {"pose.test_time_flip": False, "data.augment.flip_prob": 0.0,
                    "pose.finetune_encoder_from": "", "data.hold_out_styles": True,
                    "data.views_per_instance": 8, "data.test_views_per_instance": 0,
                    "model.pose.part_dropout": 0.0,
+                   "model.correspondence.similarity_channels": False,
+                   "model.pose.keypoint_summary": False,
                    "model.pose.part_shift": 0.0, "model.pose.keypoint_shift": 0.0,
                    **{f"{stage}.schedule_kwargs.{key}": value
                       for stage in ("descriptor", "pose")

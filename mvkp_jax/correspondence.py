@@ -369,6 +369,55 @@ def correspondence_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike, *,
     return maps.reshape(b, h, w, channels)
 
 
+def similarity_maps(query_maps: ArrayLike, keypoint_desc: ArrayLike,
+                    keypoint_mask: ArrayLike | None = None, *,
+                    resize_to: int | None = None) -> jax.Array:
+    """relu(cosine) of every query cell with every template keypoint, in mvK's layout: the
+    match strength that the softmax maps normalise away.
+
+    Args:
+      query_maps: (B, h, w, d) unit-norm query descriptor maps.
+      keypoint_desc: (m, N, d) unit-norm template keypoint descriptors.
+      keypoint_mask: (m, N) bool, False for invisible template keypoints (zero maps).
+      resize_to: bilinear resize of the query maps first (as the "authors" variant does).
+    Returns:
+      (B, h, w, m*N) in [0, 1], channel ``view * N + k``.
+    """
+    query_maps, keypoint_desc = jnp.asarray(query_maps), jnp.asarray(keypoint_desc)
+    mask = None if keypoint_mask is None else jnp.asarray(keypoint_mask)
+    _check_maps_inputs(query_maps, keypoint_desc, mask)
+    query_maps = _resize(query_maps, resize_to)
+    b, h, w, _ = query_maps.shape
+    m, n, d = keypoint_desc.shape
+    sims = jax.nn.relu(jnp.einsum("bhwd,cd->bhwc", query_maps, keypoint_desc.reshape(m * n, d)))
+    if mask is not None:
+        sims = jnp.where(mask.reshape(-1), sims, 0.0)
+    return sims
+
+
+def keypoint_summary(maps: jax.Array, similarities: jax.Array) -> jax.Array:
+    """Each map read as a located keypoint: its expected cell (soft-argmax, both axes in
+    [-1, 1] from the first cell's centre to the last's) and its match strength (the peak
+    similarity), the pose from a 2D keypoint layout in a form that needs no convolution.
+
+    Args:
+      maps: (B, h, w, C) correspondence maps, each summing to 1 or all zero (masked).
+      similarities: (B, h, w, C) their ``similarity_maps``.
+    Returns:
+      (B, 3 * C): [E[x] of every map, E[y] of every map, peak of every map]; a masked map
+      gives 0, 0, 0.
+    """
+    if maps.ndim != 4 or maps.shape != similarities.shape:
+        raise ValueError(f"maps and similarities must be (B, h, w, C) alike; got {maps.shape}"
+                         f", {similarities.shape}")
+    _, h, w, _ = maps.shape
+    ys = jnp.linspace(-1.0, 1.0, h) if h > 1 else jnp.zeros(1)
+    xs = jnp.linspace(-1.0, 1.0, w) if w > 1 else jnp.zeros(1)
+    ex = jnp.einsum("bhwc,w->bc", maps, xs)
+    ey = jnp.einsum("bhwc,h->bc", maps, ys)
+    return jnp.concatenate([ex, ey, jnp.max(similarities, axis=(1, 2))], axis=-1)
+
+
 def _softmax_shift(logits: jax.Array, temperature: float) -> jax.Array | float:
     """What to subtract before exp: a constant when that is safe, else the per-map max.
 

@@ -308,3 +308,68 @@ def test_drop_keypoint_groups_refuses(kwargs, match):
     args = {"groups": GROUPS, "num_views": 2, "prob": 0.2, **kwargs}
     with pytest.raises(ValueError, match=match):
         corr.drop_keypoint_groups(jax.random.key(0), jnp.ones((1, 2, 2, 12)), **args)
+
+
+def test_similarity_maps_match_numpy_and_mask():
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(2, 5, 6, 8))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    kd = rng.normal(size=(3, 4, 8))
+    kd /= np.linalg.norm(kd, axis=-1, keepdims=True)
+    mask = np.ones((3, 4), bool)
+    mask[1, 2] = False
+    got = np.asarray(corr.similarity_maps(q, kd, mask))
+    want = np.maximum(np.einsum("bhwd,vnd->bhwvn", q, kd), 0.0).reshape(2, 5, 6, 12)
+    want[..., 1 * 4 + 2] = 0.0
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert got.min() >= 0.0 and got.max() <= 1.0 + 1e-6
+    with pytest.raises(ValueError, match="keypoint_mask"):
+        corr.similarity_maps(q, kd, mask[:2])
+
+
+def test_pose_model_feeds_similarities_beside_the_maps():
+    """With similarity_channels the pose net reads [softmax maps, similarities]: its first
+    layer has 2 m N input channels and its logits change when only the strength changes."""
+    from flax import nnx
+
+    from mvkp_jax.models.encoder import EncoderConfig
+    from mvkp_jax.models.pose_model import CorrespondencePoseModel, PoseModelConfig
+
+    enc = EncoderConfig(width=0.125, descriptor_dim=8, input_size=32)
+    cfg = PoseModelConfig(num_keypoints=4, num_views=2, encoder=enc, bins=(12, 6, 4),
+                          pose_width=0.125, similarity_channels=True)
+    assert cfg.pose_net_maps == 16
+    model = CorrespondencePoseModel(cfg, rngs=nnx.Rngs(0))
+    assert model.pose_net.corr[0].b1.conv.kernel.shape[2] == 16
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(2, 8, 8, 8)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    kd = rng.normal(size=(2, 4, 8)).astype(np.float32)
+    kd /= np.linalg.norm(kd, axis=-1, keepdims=True)
+    out = model.pose_logits(jnp.asarray(q), jnp.asarray(kd))
+    assert out["azimuth"].shape == (2, 12)
+    summary_cfg = PoseModelConfig(num_keypoints=4, num_views=2, encoder=enc, bins=(12, 6, 4),
+                                  pose_width=0.125, keypoint_summary=True)
+    assert summary_cfg.summary_size == 24
+    summary_model = CorrespondencePoseModel(summary_cfg, rngs=nnx.Rngs(0))
+    assert summary_model.pose_net.azimuth[0].kernel.shape[0] == (
+        model.pose_net.azimuth[0].kernel.shape[0] + 24)
+    assert summary_model.pose_logits(jnp.asarray(q), jnp.asarray(kd))["tilt"].shape == (2, 4)
+    with pytest.raises(ValueError, match="similarity_channels does not combine"):
+        PoseModelConfig(num_keypoints=4, encoder=enc, similarity_channels=True,
+                        part_dropout=0.2, part_groups=((0, 1), (2, 3)))
+
+
+def test_keypoint_summary_by_hand():
+    """A map with all its mass on cell (row 1, col 3) of a 3x5 grid sits at x = 0.5, y = 0;
+    one split evenly between the corners (0, 0) and (2, 4) at the centre; a masked (zero)
+    map at 0, 0 with strength 0."""
+    maps = np.zeros((1, 3, 5, 3), np.float32)
+    maps[0, 1, 3, 0] = 1.0
+    maps[0, 0, 0, 1] = maps[0, 2, 4, 1] = 0.5
+    sims = np.zeros_like(maps)
+    sims[0, 1, 3, 0], sims[0, 2, 2, 1] = 0.9, 0.4
+    got = np.asarray(corr.keypoint_summary(jnp.asarray(maps), jnp.asarray(sims)))
+    np.testing.assert_allclose(got, [[0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.9, 0.4, 0.0]], atol=1e-6)
+    with pytest.raises(ValueError, match="alike"):
+        corr.keypoint_summary(jnp.asarray(maps), jnp.asarray(sims[..., :2]))

@@ -92,6 +92,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.model.correspondence.variant = "softmax"
     c.model.correspondence.temperature = 0.05
     c.model.correspondence.resize_to = 0  # "authors" variant: resize maps to this side (0: no)
+    # Also feed the pose net each map's relu(cosine) similarity (match strength), m*N more channels.
+    c.model.correspondence.similarity_channels = False
     c.model.pose = ml_collections.ConfigDict()
     c.model.pose.width = 0.25
     c.model.pose.use_query_branch = True
@@ -100,6 +102,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # this probability (``correspondence.drop_keypoint_groups``). 0.2 on ``quick``, 5 seeds:
     # held-out styles +0.006 [-0.028, +0.037]; 0.4: +0.009 [-0.024, +0.043] (RESULTS.md, "Part
     # dropout in stage 2", "Part dropout 0.4 with five seeds").
+    # Also give the heads each map's expected position and peak similarity (3*m*N numbers).
+    c.model.pose.keypoint_summary = False
     c.model.pose.part_dropout = 0.0
     # Stage-2 training moves each part's maps (all views alike) by up to part_shift of the map
     # side per axis, and each keypoint's by up to keypoint_shift more (``layout_jitter``): a

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 from flax import nnx
 
 from mvkp_jax import correspondence, layout_jitter
@@ -37,6 +38,13 @@ class PoseModelConfig:
       variant, temperature, resize_to: the correspondence maps
         (``correspondence.correspondence_maps``); ``resize_to`` (None: no resize) applies to
         the "authors" variant only.
+      similarity_channels: also give the pose network, beside each correspondence map, the
+        relu(cosine) similarity map it was computed from (``correspondence.similarity_maps``):
+        the softmax keeps where a keypoint matches best but drops how well, which tells a
+        visible keypoint from an occluded one. The pose network then reads 2 * m * N maps.
+      keypoint_summary: also give the pose network's heads each map's expected keypoint
+        position and peak similarity (``correspondence.keypoint_summary``, 3 * m * N
+        numbers) beside its convolutional features.
       pose_width, use_query_branch, dropout: the ``PoseNetwork``'s.
       part_dropout, part_groups: in training, each of the keypoint groups ``part_groups``
         (the schema's ``part_groups``) has its correspondence maps zeroed in every view
@@ -54,6 +62,8 @@ class PoseModelConfig:
     variant: correspondence.Variant = "softmax"
     temperature: float = correspondence.DEFAULT_TEMPERATURE
     resize_to: int | None = None
+    similarity_channels: bool = False
+    keypoint_summary: bool = False
     pose_width: float = 0.25
     use_query_branch: bool = True
     dropout: float = 0.5
@@ -67,6 +77,10 @@ class PoseModelConfig:
         if self.jitters_layout and not self.part_groups:
             name = "part_shift" if self.part_shift > 0 else "keypoint_shift"
             raise ValueError(f"{name} > 0 needs part_groups (the keypoint groups to move)")
+        for name in ("similarity_channels", "keypoint_summary"):
+            if getattr(self, name) and (self.part_dropout > 0 or self.jitters_layout):
+                raise ValueError(f"{name} does not combine with part_dropout, part_shift or "
+                                 "keypoint_shift (they move or drop the maps only)")
         if not 0.0 <= self.part_dropout < 1.0:
             raise ValueError(f"part_dropout must be in [0, 1); got {self.part_dropout}")
         if self.part_dropout > 0 and not self.part_groups:
@@ -89,6 +103,16 @@ class PoseModelConfig:
     def jitters_layout(self) -> bool:
         """Whether training moves the maps' layout (``layout_jitter``)."""
         return self.part_shift > 0 or self.keypoint_shift > 0
+
+    @property
+    def pose_net_maps(self) -> int:
+        """Channels of the pose network's map input: m * N, twice that with similarities."""
+        return self.num_views * self.num_keypoints * (2 if self.similarity_channels else 1)
+
+    @property
+    def summary_size(self) -> int:
+        """Length of the heads' extra input: 3 * m * N with ``keypoint_summary``, else 0."""
+        return 3 * self.num_views * self.num_keypoints if self.keypoint_summary else 0
 
     @property
     def image_size(self) -> int:
@@ -139,9 +163,10 @@ class CorrespondencePoseModel(nnx.Module):
         self.config = config
         self.encoder = DescriptorEncoder(config.encoder, rngs=rngs)
         self.pose_net = PoseNetwork(
-            config.num_views * config.num_keypoints, config.encoder.descriptor_dim,
+            config.pose_net_maps, config.encoder.descriptor_dim,
             config.map_size, bins_counts=config.bins, width=config.pose_width,
-            use_query_branch=config.use_query_branch, dropout=config.dropout, rngs=rngs)
+            use_query_branch=config.use_query_branch, dropout=config.dropout,
+            summary_size=config.summary_size, rngs=rngs)
 
     @property
     def num_views(self) -> int:
@@ -189,8 +214,16 @@ class CorrespondencePoseModel(nnx.Module):
             maps = layout_jitter.jitter_layout(
                 k_layout, maps, self.config.part_groups, num_views=self.num_views,
                 part_shift=self.config.part_shift, keypoint_shift=self.config.keypoint_shift)
+        summary = None
+        if self.config.similarity_channels or self.config.keypoint_summary:
+            sims = correspondence.similarity_maps(query_desc, template_desc, template_mask,
+                                                  resize_to=self.config.map_resize)
+            if self.config.keypoint_summary:
+                summary = correspondence.keypoint_summary(maps, sims)
+            if self.config.similarity_channels:
+                maps = jnp.concatenate([maps, sims], axis=-1)
         query = query_desc if self.pose_net.use_query_branch else None
-        return self.pose_net(maps, query, train=train, key=key)
+        return self.pose_net(maps, query, train=train, key=key, summary=summary)
 
     def correspondence_maps(self, query_desc: jax.Array, template_desc: jax.Array,
                             template_mask: jax.Array | None = None) -> jax.Array:

@@ -97,6 +97,8 @@ class PoseNetwork(nnx.Module):
       width: channel multiplier (1.0 = the authors' network).
       use_query_branch: build the L(I2) branch (False: the paper's ablation).
       dropout: rate before the elevation and tilt heads.
+      summary_size: length of an extra per-example vector (``summary`` of ``__call__``)
+        concatenated to the flattened features before every head; 0: none.
       rngs: parameter initialisation keys. No RNG is stored: dropout draws from the ``key``
         passed to ``__call__``.
     """
@@ -104,7 +106,7 @@ class PoseNetwork(nnx.Module):
     def __init__(self, num_maps: int, descriptor_dim: int, input_size: int, *,
                  bins_counts: Sequence[int] = (360, 90, 50), width: float = 1.0,
                  use_query_branch: bool = True, dropout: float = 0.5,
-                 rngs: nnx.Rngs) -> None:
+                 summary_size: int = 0, rngs: nnx.Rngs) -> None:
         if num_maps < 1 or descriptor_dim < 1:
             raise ValueError(f"num_maps and descriptor_dim must be >= 1; got {num_maps}, "
                              f"{descriptor_dim}")
@@ -124,7 +126,10 @@ class PoseNetwork(nnx.Module):
                                PoseInception(c(512), c(256), rngs=rngs),
                                PoseInception(c(256), c(128), rngs=rngs),
                                PoseInception(c(128), c(64), rngs=rngs)])
-        flat = (input_size // 4) ** 2 * c(64)
+        if summary_size < 0:
+            raise ValueError(f"summary_size must be >= 0; got {summary_size}")
+        self.summary_size = summary_size
+        flat = (input_size // 4) ** 2 * c(64) + summary_size
         self.azimuth = nnx.List([nnx.Linear(flat, c(512), rngs=rngs),
                                  nnx.Linear(c(512), bins_counts[0], rngs=rngs)])
         self.elevation = nnx.List([nnx.Linear(flat, c(256), rngs=rngs),
@@ -154,7 +159,8 @@ class PoseNetwork(nnx.Module):
         return shape[1] // s
 
     def __call__(self, corr_maps: jax.Array, query_desc: jax.Array | None = None, *,
-                 train: bool = False, key: jax.Array | None = None) -> dict[str, jax.Array]:
+                 train: bool = False, key: jax.Array | None = None,
+                 summary: jax.Array | None = None) -> dict[str, jax.Array]:
         """Angle logits.
 
         Args:
@@ -162,6 +168,7 @@ class PoseNetwork(nnx.Module):
           query_desc: (B, k*s, k*s, d) query descriptor map L(I2) (None without the branch).
           train: batch statistics for BatchNorm and active dropout.
           key: dropout key, required when training with dropout > 0.
+          summary: (B, summary_size) extra head input; required iff summary_size > 0.
         Returns:
           {"azimuth": (B, n_az), "elevation": (B, n_el), "tilt": (B, n_tilt)} logits.
         """
@@ -182,6 +189,13 @@ class PoseNetwork(nnx.Module):
             if i >= 2:
                 x = max_pool(x, 2, 2)
         x = x.reshape(x.shape[0], -1)
+        if self.summary_size:
+            if summary is None or summary.shape != (x.shape[0], self.summary_size):
+                raise ValueError(f"summary must be ({x.shape[0]}, {self.summary_size}); got "
+                                 f"{None if summary is None else summary.shape}")
+            x = jnp.concatenate([x, summary.astype(x.dtype)], axis=-1)
+        elif summary is not None:
+            raise ValueError("summary given to a PoseNetwork built with summary_size=0")
 
         keys = jax.random.split(key, 2) if key is not None else (None, None)
         out = {}
