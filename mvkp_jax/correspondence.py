@@ -1,4 +1,4 @@
-"""Keypoint descriptors and multi-view keypoint correspondence maps (mvK), METHOD.md section 2.
+"""Keypoint descriptors and multi-view keypoint correspondence maps (mvK), docs/method.md section 2.
 
 Coordinates. Keypoints are (x, y) in input-image pixels with pixel centres at +0.5
 (``mvkp_jax.data.batch``). In the stride-4 encoder (conv1 7x7/2 padding 3, pool1 3x3/2

@@ -1,6 +1,6 @@
 """Pose angles, rotations, cameras, projection and angle bins: the one source of truth.
 
-Convention (METHOD.md section 6, Pascal3D+):
+Convention (docs/method.md section 6, Pascal3D+):
 
 * Angles are in degrees: azimuth ``a``, elevation ``e``, tilt (in-plane rotation) ``theta``.
 * Object frame (ShapeNetCore v1, as the templates use it): +y up, the object's front toward

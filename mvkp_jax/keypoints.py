@@ -1,6 +1,6 @@
 """Keypoint schemas per class, skeleton densification and keypoint visibility.
 
-The schemas (names, midpoints, skeleton edges, seat quads) are METHOD.md section 4: the
+The schemas (names, midpoints, skeleton edges, seat quads) are docs/method.md section 4: the
 Keypoint-5 / 3D-INN order, midpoints appended after the N sparse points, 10 points per
 skeleton edge, dense point ``10 * edge + j`` running from the edge's first vertex (j = 0)
 to its second (j = 9).

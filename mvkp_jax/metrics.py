@@ -1,6 +1,6 @@
 """Viewpoint metrics: geodesic error, MedErr, Acc_theta and its curve, and AVP-n.
 
-The pose convention comes from ``geometry``; METHOD.md section 6 defines the protocol.
+The pose convention comes from ``geometry``; docs/method.md section 6 defines the protocol.
 
 Example:
   >>> errs = pose_errors_deg(np.array([[30.0, 10.0, 0.0]]), np.array([[0.0, 10.0, 0.0]]))

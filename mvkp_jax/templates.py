@@ -2,7 +2,7 @@
 
 The anchors (one ``x y z`` line per keypoint, schema order) ship with the package under
 ``assets/anchors/<synset>/<model_id>/anchors.txt``; they are in the ShapeNetCore v1 frame
-of METHOD.md section 4 (+y up, front +x, "left" +z, centred, bbox diagonal 1). The meshes
+of docs/method.md section 4 (+y up, front +x, "left" +z, centred, bbox diagonal 1). The meshes
 are ShapeNet's and are not shipped: ``load_template`` reads them from a local copy.
 """
 

@@ -1,4 +1,4 @@
-"""Tests pinning the pose convention of mvkp_jax.geometry (METHOD.md section 6)."""
+"""Tests pinning the pose convention of mvkp_jax.geometry (docs/method.md section 6)."""
 
 import numpy as np
 import pytest

@@ -31,7 +31,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.data = ml_collections.ConfigDict()
     c.data.source = "synthetic"  # synthetic | pascal3d | objectnet3d | keypoint5 (data.real)
     c.data.root = ""  # real data root, or a synthetic set; "" = generate into <workdir>/data
-    # ShapeNetCore v1 root holding the class's template model (METHOD.md section 4);
+    # ShapeNetCore v1 root holding the class's template model (docs/method.md section 4);
     # "" = the embedded procedural template of mvkp_jax.shapes.
     c.data.template_root = ""
     c.data.image_size = 96

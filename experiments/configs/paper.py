@@ -1,4 +1,4 @@
-"""The authors' sizes (METHOD.md section 3): for a GPU."""
+"""The authors' sizes (docs/method.md section 3): for a GPU."""
 
 from experiments.configs import default
 

@@ -12,7 +12,7 @@ convention of ``RealObject.box``), or VOC's 1-based inclusive indices (``"voc"``
 are converted to edges as ``(x1 - 1, y1 - 1, x2, y2)``; IoU is then computed on edges.
 
 Ground truth: every object of the class in the VOC12 val images (Pascal3D+ ``pascal_val``).
-Protocol ``"easy"`` (default; METHOD.md section 6: non-occluded, non-truncated) marks
+Protocol ``"easy"`` (default; docs/method.md section 6: non-occluded, non-truncated) marks
 occluded, truncated, difficult and pose-less objects as difficult, which VOC scoring
 ignores (a detection on them is neither a true nor a false positive); ``"voc"`` ignores
 only difficult and pose-less objects.

@@ -1,4 +1,4 @@
-"""Correspondence losses for the descriptor network (METHOD.md section 2).
+"""Correspondence losses for the descriptor network (docs/method.md section 2).
 
 Every loss here has the signature the descriptor train step expects (an unregistered research
 loss with the same signature works too)::

@@ -1,4 +1,4 @@
-"""Viewpoint classification losses for the pose network (METHOD.md section 2, pose loss).
+"""Viewpoint classification losses for the pose network (docs/method.md section 2, pose loss).
 
 Geometry-aware soft labels (Render-for-CNN): per head,
 ``loss = -sum_k w_k log p[(gt + k) mod n]`` with ``w_k = scale * exp(-|k| / sigma)`` for

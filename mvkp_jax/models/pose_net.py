@@ -1,6 +1,6 @@
 """The pose network: multi-view correspondence maps (+ query descriptors) -> angle logits.
 
-Authors' architecture (METHOD.md section 3), channel counts at ``width = 1``:
+Authors' architecture (docs/method.md section 3), channel counts at ``width = 1``:
 
 * correlation branch: PoseInception(m*N -> 320) -> PoseInception(-> 128);
 * query branch on L(I2): max pool (factor = query size / map size; the authors' 56 -> 28)

@@ -2,7 +2,7 @@
 
 Each family samples parameters, builds a coloured ``trimesh`` in the ShapeNet frame and
 returns the sparse keypoints that follow exactly from the parameters (schema order of
-METHOD.md section 4). ``template_instance(category)`` is the one fixed template model of
+docs/method.md section 4). ``template_instance(category)`` is the one fixed template model of
 the method for that class.
 """
 

@@ -4,7 +4,7 @@ posts; slatted is the held-out style), optional footboards or foot posts, and fo
 beds (tall corner posts whose tops are the bedpost keypoints, maybe a canopy frame).
 
 Working units are metres; floor at y = 0, the headboard at the back (-x), width along z.
-Keypoints (METHOD.md section 4, left = +z): 0 frame_back1 (back-left, floor), 1
+Keypoints (docs/method.md section 4, left = +z): 0 frame_back1 (back-left, floor), 1
 frame_front1 (front-left, floor), 2 mattress back-left top, 3 mattress front-left top, 4
 headboard top-left corner, then 5-9 the same on the right (-z).
 """

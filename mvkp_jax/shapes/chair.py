@@ -12,7 +12,7 @@
   or without a low back.
 
 Working units are metres before normalisation; floor at y = 0, seat front toward +x.
-Keypoints (METHOD.md section 4): feet 0-3 (front-left, front-right, back-right,
+Keypoints (docs/method.md section 4): feet 0-3 (front-left, front-right, back-right,
 back-left; left = +z), seat top corners 4-7 in the same order, back top corners 8 (left)
 and 9 (right), mid-thickness on the back's top face. A round stool seat's corners are
 its rim points at 45 degrees. The 5-star base's four feet are the casters of the four

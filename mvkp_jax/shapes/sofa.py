@@ -5,7 +5,7 @@ armless and rolled arms are the held-out styles), low or tall backs, flush block
 tapered round legs or none.
 
 Working units are metres; floor at y = 0, front toward +x, length along z. Keypoints
-(METHOD.md section 4, left = +z): 0 left_bottom_back, 1 front_bottom_left, 2 seat_top_left
+(docs/method.md section 4, left = +z): 0 left_bottom_back, 1 front_bottom_left, 2 seat_top_left
 (seat back-left), 3 seat_bottom_left (seat front-left), 4 left arm back-top, 5 left arm
 front-top, 6 top_left_corner (back top), then 7-13 the same on the right (-z). Without
 arms the arm points sit on the base's top outer corners.

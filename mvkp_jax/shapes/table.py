@@ -3,7 +3,7 @@
 pedestal or two slab sides (trestle and pedestal tables are the held-out styles).
 
 Working units are metres; floor at y = 0, front toward +x, length along z. Keypoints
-(METHOD.md section 4, left = +z): top corners 0 lower_left (+x, +z), 1 upper_left
+(docs/method.md section 4, left = +z): top corners 0 lower_left (+x, +z), 1 upper_left
 (-x, +z), 2 upper_right, 3 lower_right; feet 4-7 in the same order. On a round or oval
 top the corners are the rim points at 45 degrees.
 """
