@@ -51,9 +51,16 @@ def _verbose(argv: Sequence[str]) -> bool:
     return any(a in ("--verbose", "--verbose=true", "--verbose=True") for a in argv)
 
 
+# Why a --config.<field> that names a loss's keyword argument can be unknown.
+LOSS_KWARGS_HINT = ("a loss given by import path has no loss_kwargs section to set from the "
+                    "command line: add it in a config file, c.descriptor.loss_kwargs.<callable> "
+                    "= ml_collections.ConfigDict({...})")
+
+
 def _unknown_config_field(argv: Sequence[str], err: BaseException) -> NoReturn:
     bad = [a.split("=")[0] for a in argv[1:] if a.startswith("--config.")]
-    fail(f"unknown config field among {bad} ({one_line(err).strip(chr(34) + chr(39))})")
+    hint = ("; " + LOSS_KWARGS_HINT) if any(".loss_kwargs." in b for b in bad) else ""
+    fail(f"unknown config field among {bad} ({one_line(err).strip(chr(34) + chr(39))}){hint}")
 
 
 def parse_flags(argv: Sequence[str]) -> list[str]:

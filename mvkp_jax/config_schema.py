@@ -77,6 +77,39 @@ def check_known_fields(stored: Mapping[str, Any], schema: Mapping[str, Any], *,
                           "written by another version or edited by hand")
 
 
+# Fields added after the first workdirs were written that the code reads with a default (or
+# only when training, where ``config_checks`` compares them): a stored config may lack them
+# (as it may lack ``LEGACY_DEFAULTS``). Any other field missing from a stored config is
+# damage (``check_complete``).
+OPTIONAL_FIELDS = ("data.num_pose_labels", "data.num_test_appearance", "data.num_test_ood",
+                   "data.template_root", "descriptor.pair_max_azimuth_gap",
+                   "descriptor.schedule_kwargs", "descriptor.supervision",
+                   "model.correspondence.resize_to", "model.encoder.c5_kernel",
+                   "model.encoder.stn_loc_convs", "pose.feature_cache",
+                   "pose.feature_cache_copies", "pose.feature_cache_dtype",
+                   "pose.schedule_kwargs")
+
+
+def _may_lack(path: str) -> bool:
+    return (path in LEGACY_DEFAULTS or path in OPTIONAL_FIELDS
+            or any(path.startswith(f"{field}.") for field in OPTIONAL_FIELDS + OPEN_SECTIONS)
+            or any(field.startswith(f"{path}.") for field in LEGACY_DEFAULTS))
+
+
+def check_complete(stored: Mapping[str, Any], schema: Mapping[str, Any], *,
+                   source: str) -> None:
+    """Raise ``ConfigError`` listing the fields of ``schema`` that ``stored`` lacks (other
+    than ``LEGACY_DEFAULTS`` and ``OPTIONAL_FIELDS``): a hand-edited or damaged file."""
+    present = flatten(stored)
+    prefixes = {p.rsplit(".", 1)[0] for p in present if "." in p}
+    missing = sorted(p for p in flatten(schema)
+                     if p not in present and p not in prefixes and not _may_lack(p))
+    if missing:
+        shown = ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else "")
+        raise ConfigError(f"{source} lacks config field(s) {shown}: it was edited by hand or "
+                          "damaged; put the field(s) back or use a new workdir")
+
+
 def default_schema() -> ml_collections.ConfigDict | None:
     """Every config field the code reads (``experiments/configs/default.py``), or None when
     the experiments package is not importable (then field names go unchecked)."""

@@ -15,6 +15,8 @@ from jax.typing import ArrayLike
 
 from mvkp_jax.geometry import AngleBins, PoseBins
 
+DECODE_METHODS = ("argmax", "soft")  # ``decode_angles``' methods (config ``pose.decode``)
+
 HEADS = ("azimuth", "elevation", "tilt")
 
 
@@ -101,8 +103,8 @@ def decode_angles(
       predicted bin triple if the heads are independent. Its scale depends on the bin
       counts; ``PoseEstimator`` reports ``pose_score``, calibrated, instead.
     """
-    if method not in ("argmax", "soft"):
-        raise ValueError(f"method must be 'argmax' or 'soft'; got {method!r}")
+    if method not in DECODE_METHODS:
+        raise ValueError(f"method must be one of {DECODE_METHODS}; got {method!r}")
     angles, confidence = [], 1.0
     for name, b in zip(HEADS, bins):
         if name not in logits:

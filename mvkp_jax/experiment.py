@@ -50,8 +50,8 @@ def restore_model(workdir: str | Path, stage: str | None = None, best: bool = Tr
 
     Returns:
       (config, model, checkpoint): checkpoint is {"stage", "step", "best"} of what was
-      restored (the best by the validation metric if ``best`` and one exists, else the
-      latest).
+      restored (the best by the validation metric if ``best`` and one restores, else the
+      latest: ``Checkpointer.restore_best_or_last``).
     Raises:
       FileNotFoundError: no ``config.json``.
       CheckpointError: no checkpoint of the stage, or one that does not restore.
@@ -69,9 +69,11 @@ def restore_model(workdir: str | Path, stage: str | None = None, best: bool = Tr
             "it with python -m experiments.train")
     # Shapes only: the restore overwrites every value, so nothing is initialised (or compiled).
     model = nnx.eval_shape(lambda: build_model(config, stage, rngs=nnx.Rngs(0)))
-    use_best = best and checkpointer.best_directory.exists()
-    state, meta = checkpointer.restore(abstract_train_state(config, model, stage),
-                                       best=use_best)
+    target = abstract_train_state(config, model, stage)
+    if best:  # an unusable best falls back to the last checkpoint, with a warning
+        state, meta, use_best = checkpointer.restore_best_or_last(target)
+    else:
+        (state, meta), use_best = checkpointer.restore(target), False
     graphdef, _, _ = nnx.split(model, nnx.Param, ...)
     model = nnx.merge(graphdef, state.params, state.rest)
     model.eval()

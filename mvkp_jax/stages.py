@@ -202,7 +202,7 @@ def _val_metrics(logits_fn: Callable[[jax.Array], dict[str, jax.Array]], data: E
 
 
 def _pose_loss(config: ml_collections.ConfigDict) -> PoseLossFn:
-    return losses.get_pose_loss(config.pose.loss, weights=tuple(config.pose.loss_weights))
+    return losses.config_pose_loss(config.pose.loss, config.pose.loss_weights)
 
 
 def _pose_images(run: StageRun) -> Dataset:

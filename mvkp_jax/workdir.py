@@ -33,7 +33,7 @@ import ml_collections
 import numpy as np
 
 from mvkp_jax import atomic
-from mvkp_jax.config_schema import check_known_fields, default_schema
+from mvkp_jax.config_schema import check_complete, check_known_fields, default_schema
 from mvkp_jax.errors import CheckpointError, ConfigError
 
 PathLike = str | Path
@@ -146,8 +146,9 @@ def load_config(workdir: PathLike) -> ml_collections.ConfigDict:
     """The resolved config of a workdir (``config.json``).
 
     Raises:
-      FileNotFoundError: no config.json. ConfigError: not JSON, or fields the code does not
-        know (``config_schema.default_schema``).
+      FileNotFoundError: no config.json. ConfigError: not JSON, fields the code does not
+        know (``config_schema.default_schema``), or fields it needs missing
+        (``config_schema.check_complete``).
     """
     stored = read_stored_config(workdir)
     if stored is None:
@@ -156,20 +157,49 @@ def load_config(workdir: PathLike) -> ml_collections.ConfigDict:
     schema = default_schema()
     if schema is not None:
         check_known_fields(stored, schema.to_dict(), source=str(config_path(workdir)))
+        check_complete(stored, schema.to_dict(), source=str(config_path(workdir)))
     return ml_collections.ConfigDict(stored)
+
+
+# The arrays of templates.npz that a trained model reads, with their number of dimensions.
+TEMPLATE_ARRAYS = {"image": 4, "keypoints": 3, "angles": 2}
+
+
+def check_templates(arrays: Mapping[str, np.ndarray], path: PathLike) -> None:
+    """Raise ``CheckpointError`` naming ``path`` and the array when the template views lack
+    one of ``TEMPLATE_ARRAYS`` or hold one of another rank or number of views."""
+    missing = sorted(set(TEMPLATE_ARRAYS) - set(arrays))
+    if missing:
+        raise CheckpointError(f"{path} lacks {missing} (it holds {sorted(arrays)}): it is "
+                              "damaged; delete it and re-run experiments.train on this workdir, "
+                              "which renders the template views again")
+    views = {name: np.shape(arrays[name]) for name in TEMPLATE_ARRAYS}
+    for name, ndim in TEMPLATE_ARRAYS.items():
+        if len(views[name]) != ndim or views[name][0] != views["image"][0]:
+            raise CheckpointError(f"{path}: {name} has shape {views[name]}, not {ndim} "
+                                  f"dimensions over the {views['image'][:1]} views of image: "
+                                  "it is damaged; delete it and re-run experiments.train on "
+                                  "this workdir, which renders the template views again")
 
 
 def load_templates(workdir: PathLike) -> dict[str, np.ndarray]:
     """The template views a workdir was trained with: image (m, H, W, 3), keypoints
-    (m, N, 2), keypoint_visible (m, N), angles (m, 3) degrees, ... (``templates.npz``)."""
+    (m, N, 2), keypoint_visible (m, N), angles (m, 3) degrees, ... (``templates.npz``).
+
+    Raises:
+      FileNotFoundError: no templates.npz. CheckpointError: unreadable, or damaged
+        (``check_templates``).
+    """
     path = templates_path(workdir)
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: it is written when stage 2 starts; "
                                 "was this workdir trained with experiments.train?")
     try:
-        return load_npz(path)
+        arrays = load_npz(path)
     except NPZ_ERRORS as err:
         raise CheckpointError(f"{path} is unreadable ({err})") from err
+    check_templates(arrays, path)
+    return arrays
 
 
 def save_templates(workdir: PathLike, arrays: Mapping[str, np.ndarray]) -> Path:
@@ -200,7 +230,29 @@ def write_report(workdir: PathLike, report: Mapping[str, Any], markdown: str) ->
     return out
 
 
+SHARED_STAGES_FILE = "shared_stages.json"
+
+
+def shared_stages(workdir: PathLike) -> dict[str, str]:
+    """{stage: source workdir} of the stages ``copy_stage`` copied into ``workdir``."""
+    path = Path(workdir) / SHARED_STAGES_FILE
+    if not path.exists():
+        return {}
+    try:
+        shared = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{path} is unreadable ({err})") from err
+    if not isinstance(shared, dict):
+        raise ConfigError(f"{path} holds a {type(shared).__name__}, not {{stage: source}}")
+    return {str(k): str(v) for k, v in shared.items()}
+
+
 def copy_stage(source: PathLike, target: PathLike, stage: str) -> Path:
     """Copy ``source``'s checkpoints of ``stage`` into ``target`` (which must lack them), so
-    a run in ``target`` resumes from them (e.g. a shared stage 1)."""
-    return Path(shutil.copytree(stage_dir(source, stage), stage_dir(target, stage)))
+    a run in ``target`` resumes from them (e.g. a shared stage 1). ``target`` records the
+    copy in ``shared_stages.json``: the copied checkpoints hold ``source``'s config, so the
+    resume check of a workdir without config.json does not read them as its own."""
+    copied = Path(shutil.copytree(stage_dir(source, stage), stage_dir(target, stage)))
+    shared = {**shared_stages(target), stage: str(Path(source).resolve())}
+    atomic.write_json(Path(target) / SHARED_STAGES_FILE, shared, indent=2)
+    return copied

@@ -7,6 +7,9 @@ taken over with a warning.
 
     with WorkdirLock(workdir):
         ...  # train
+
+Training locks its workdir; ``data.synthetic.generate`` (``experiments.make_data``) locks
+its output folder the same way.
 """
 
 from __future__ import annotations
@@ -40,6 +43,19 @@ def _read(fd: int) -> dict:
         return holder if isinstance(holder, dict) else {}
     except (OSError, ValueError):
         return {}
+
+
+def is_lock_file(path: Path) -> bool:
+    """Whether ``path`` is a lock file this module writes: ``lock.json`` holding a PID and
+    host, or still empty (a holder between creating and writing it)."""
+    if path.name != LOCK_NAME or not path.is_file():
+        return False
+    try:
+        text = path.read_text()
+        holder = json.loads(text) if text.strip() else {"pid": None, "host": None}
+    except (OSError, ValueError):
+        return False
+    return isinstance(holder, dict) and {"pid", "host"} <= set(holder)
 
 
 class WorkdirLock:

@@ -1,5 +1,6 @@
 """Training machinery: optimisers by name, the pure step, the loop, checkpoints, resume."""
 
+import json
 import os
 import subprocess
 import sys
@@ -165,9 +166,13 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert len(got) == len(expected)
     for a, b in zip(got, expected):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
-    # Steps 7 and 8 were logged before the kill and again by the resumed run, from step 6.
+    # Steps 7 and 8 were logged before the kill and again by the resumed run, from step 6:
+    # read_metrics keeps the resumed run's rows and drops the ones they supersede.
     steps_logged = [r["step"] for r in read_metrics(killed, "tiny") if "loss" in r]
-    assert steps_logged == list(range(1, pause_at + 1)) + list(range(7, steps + 1))
+    assert steps_logged == list(range(1, steps + 1))
+    raw = [json.loads(line)["step"] for line in (killed / "metrics.jsonl").read_text().splitlines()
+           if "loss" in json.loads(line)]
+    assert raw[:pause_at] == list(range(1, pause_at + 1))  # the file itself keeps every row
 
 
 def test_incomplete_and_corrupt_checkpoints(tmp_path):

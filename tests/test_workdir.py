@@ -39,7 +39,9 @@ def test_config_round_trip_and_refusals(tmp_path):
 def test_templates_and_predictions_round_trip(tmp_path):
     with pytest.raises(FileNotFoundError, match="templates.npz is missing"):
         wd.load_templates(tmp_path)
-    wd.save_templates(tmp_path, {"angles": np.zeros((2, 3))})
+    views = {"image": np.zeros((2, 8, 8, 3)), "keypoints": np.zeros((2, 5, 2)),
+             "angles": np.zeros((2, 3))}
+    wd.save_templates(tmp_path, views)
     np.testing.assert_array_equal(wd.load_templates(tmp_path)["angles"], np.zeros((2, 3)))
     wd.templates_path(tmp_path).write_bytes(b"not an npz")
     with pytest.raises(CheckpointError, match="unreadable"):

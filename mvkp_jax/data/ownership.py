@@ -17,10 +17,13 @@ from mvkp_jax.errors import DirectoryNotOwnedError
 
 
 def read_owned_meta(root: Path, tool: str, *,
-                    legacy: Callable[[dict], bool] = lambda meta: False) -> dict[str, Any] | None:
+                    legacy: Callable[[dict], bool] = lambda meta: False,
+                    ignore: Callable[[Path], bool] = lambda path: False
+                    ) -> dict[str, Any] | None:
     """``root/meta.json`` of a folder ``tool`` made, or None for a missing or empty folder.
 
-    ``legacy(meta)`` accepts metas written before the ``tool`` field existed.
+    ``legacy(meta)`` accepts metas written before the ``tool`` field existed; a file for which
+    ``ignore(path)`` holds (a live run's lock file) does not make a folder non-empty.
     Raises:
       DirectoryNotOwnedError: ``root`` is a file, a non-empty folder without such a
         meta.json, or holds a meta.json that another program wrote.
@@ -29,7 +32,7 @@ def read_owned_meta(root: Path, tool: str, *,
         return None
     if not root.is_dir():
         raise DirectoryNotOwnedError(f"{root} is a file, not a folder: choose a new folder")
-    names = sorted(p.name for p in root.iterdir())
+    names = sorted(p.name for p in root.iterdir() if not ignore(p))
     if not names:
         return None
     meta_path = root / "meta.json"

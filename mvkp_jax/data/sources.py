@@ -316,6 +316,7 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
         elevation=float(config.model.template_elevation), template=template),
         {**made_from, "num_views": int(config.model.num_views),
          "elevation": float(config.model.template_elevation)}, on_mismatch="refuse")
+    wd.check_templates(views, wd.templates_path(workdir))
     expected = geometry.template_view_angles(int(config.model.num_views),
                                              float(config.model.template_elevation))
     if views["angles"].shape != expected.shape or not np.allclose(views["angles"], expected,

@@ -34,6 +34,11 @@ instance: train/val/test instances are disjoint.
 Instances are rendered in worker processes (``generate(workers=...)``, ``parallel``);
 each draws its randomness from ``(seed, instance)`` only, so the images and annotations
 are the same for any worker count, and the parent process writes every file.
+
+One process writes a folder at a time: ``generate`` holds the folder's ``lock.json``
+(``workdir_lock``, as training does its workdir) while it writes, so a second one stops with
+``WorkdirInUseError``. Temporary files have unique names (``atomic``), and a failed image
+write (``cv2.imwrite`` returning False: a full disk) raises an ``OSError`` naming the file.
 """
 
 from __future__ import annotations
@@ -41,7 +46,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import zipfile
 from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
@@ -53,7 +57,7 @@ import numpy as np
 import pyrender
 from tqdm import tqdm
 
-from mvkp_jax import dense_surface, geometry, keypoints, preprocess, render
+from mvkp_jax import atomic, dense_surface, geometry, keypoints, preprocess, render
 from mvkp_jax.data import backgrounds, parallel, scene
 from mvkp_jax.data.ownership import read_owned_meta, remove_matching
 from mvkp_jax.data.synthetic_format import (  # noqa: F401 - the reader, by its old path
@@ -68,13 +72,17 @@ from mvkp_jax.data.synthetic_format import (  # noqa: F401 - the reader, by its 
 from mvkp_jax.errors import ConfigError
 from mvkp_jax.shapes import get_family
 from mvkp_jax.shapes.instance import ShapeInstance
+from mvkp_jax.workdir_lock import WorkdirLock, is_lock_file
 
 # With workers=None, fewer images left to render than this are rendered in-process.
 MIN_PARALLEL_IMAGES = 64
 TOOL = "mvkp_jax.data.synthetic"  # meta.json's "tool": the folder is this module's
 # The names of the files ``generate`` writes, per sub-folder: all it may ever delete.
-_WRITTEN = {"images": r"\d{6}\.png", "chunks": r"\d{6}\.npz(\.tmp)?",
-            "": r"annotations\.npz(\.tmp)?|meta\.json\.tmp"}  # meta.json: rewritten
+# Temporaries: ``atomic``'s unique ".<name>.<random>.tmp", or "<name>.tmp" (older versions).
+_WRITTEN = {"images": r"\d{6}\.png",
+            "chunks": r"\d{6}\.npz(\.tmp)?|\.\d{6}\.npz\.\w+\.tmp",
+            "": r"annotations\.npz(\.tmp)?|meta\.json\.tmp"
+                r"|\.(annotations\.npz|meta\.json)\.\w+\.tmp"}  # meta.json: rewritten
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,18 +362,11 @@ def instance_params(family, splits: np.ndarray, seed: int, hold_out_styles: bool
 
 
 def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic.save_npz(path, arrays)  # a unique temporary name, synced, then renamed
 
 
 def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=1) + "\n")
-    os.replace(tmp, path)
+    atomic.write_text(path, json.dumps(payload, indent=1) + "\n")
 
 
 def _load_chunk(path: Path, expected: int) -> dict[str, np.ndarray] | None:
@@ -388,6 +389,26 @@ def _remove_written(root: Path) -> None:
         remove_matching(root / sub if sub else root, pattern)
 
 
+def _owned_meta(root: Path) -> dict[str, Any] | None:
+    """``ownership.read_owned_meta`` of ``root`` (a live lock file does not count)."""
+    return read_owned_meta(root, TOOL, legacy=_is_legacy_meta, ignore=is_lock_file)
+
+
+def _is_complete(root: Path, wanted: dict[str, Any]) -> bool:
+    """Whether ``root`` already holds the finished set of ``wanted`` (reads only)."""
+    meta = _owned_meta(root)
+    return (meta is not None and meta.get("config") == wanted
+            and (root / "annotations.npz").exists())
+
+
+def _lock(root: Path) -> WorkdirLock:
+    """``root``'s lock, taken after its ownership is checked (a user's folder is refused
+    before its first byte is written)."""
+    _owned_meta(root)
+    root.mkdir(parents=True, exist_ok=True)
+    return WorkdirLock(root).acquire()
+
+
 def _prepare_dir(root: Path, wanted: dict[str, Any], overwrite: bool) -> bool:
     """Check ``root`` against the requested config; True when the set is already complete.
 
@@ -397,7 +418,7 @@ def _prepare_dir(root: Path, wanted: dict[str, Any], overwrite: bool) -> bool:
     files this module wrote.
     """
     meta_path, ann_path = root / "meta.json", root / "annotations.npz"
-    meta = read_owned_meta(root, TOOL, legacy=_is_legacy_meta)
+    meta = _owned_meta(root)
     if meta is not None:
         old = meta.get("config")
         if old == wanted and ann_path.exists():
@@ -461,8 +482,27 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
     if config.test_views_per_instance is None:  # as above: sets made before it still match
         del wanted["scene"]["test_views_per_instance"]
     wanted = json.loads(json.dumps(wanted))  # as it reads back (tuples become lists)
-    if _prepare_dir(root, wanted, overwrite):
+    if _is_complete(root, wanted):  # nothing to write (the set may be on a read-only disk)
         return root
+    lock = _lock(root)
+    try:
+        if not _prepare_dir(root, wanted, overwrite):
+            _write_set(root, wanted, family, splits, starts, seed=seed,
+                       backgrounds_dir=backgrounds_dir, config=config, progress=progress,
+                       workers=workers, auto=auto, hold_out_styles=hold_out_styles)
+    finally:
+        lock.release()
+    return root
+
+
+def _write_set(root: Path, wanted: dict[str, Any], family, splits: np.ndarray,
+               starts: np.ndarray, *, seed: int, backgrounds_dir: str | Path | None,
+               config: SceneConfig, progress: bool, workers: int, auto: bool,
+               hold_out_styles: bool) -> None:
+    """Render the missing instances of a prepared ``root`` (``_prepare_dir``), then write
+    meta.json and, last, annotations.npz (``generate``'s arguments)."""
+    category, image_size = wanted["category"], wanted["image_size"]
+    num_images = wanted["num_images"]
     if backgrounds_dir is not None:
         photos = backgrounds.PhotoPool(backgrounds_dir)
     else:
@@ -522,7 +562,6 @@ def generate(category: str, num_images: int, image_size: int, out_dir: str | Pat
         "instance_params": params})
     _save_npz_atomic(root / "annotations.npz", arrays)  # last: marks a complete set
     remove_matching(root / "chunks", _WRITTEN["chunks"])
-    return root
 
 
 @dataclasses.dataclass(frozen=True)
@@ -573,9 +612,14 @@ def _worker_render(job: _Job) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 
 def _write_images(root: Path, first: int, images: np.ndarray) -> None:
+    """Write images (V, S, S, 3) uint8 RGB as ``first``.png, ...; raise ``OSError`` naming
+    the file that ``cv2.imwrite`` could not write (it returns False, e.g. on a full disk)."""
     for index, image in enumerate(images, start=first):
-        cv2.imwrite(str(root / "images" / f"{index:06d}.png"),
-                    cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        path = root / "images" / f"{index:06d}.png"
+        if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+            raise OSError(f"could not write {path} (cv2.imwrite failed: is the disk full or "
+                          "the folder not writable?); re-running resumes the set")
 
 
 def _render_views(renderer: render.Renderer, instance: ShapeInstance, first: int, last: int,

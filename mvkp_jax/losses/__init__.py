@@ -24,7 +24,13 @@ from mvkp_jax.losses.contrastive import (
     infonce_loss,
     triplet_hardest_loss,
 )
-from mvkp_jax.losses.pose import POSE_LOSS_KINDS, POSE_LOSSES, get_pose_loss, pose_loss
+from mvkp_jax.losses.pose import (
+    POSE_LOSS_KINDS,
+    POSE_LOSSES,
+    config_pose_loss,
+    get_pose_loss,
+    pose_loss,
+)
 
 # (desc1, desc2, points1, points2, valid, key, *, stride) -> (loss, aux)
 CorrespondenceLossFn = Callable[..., tuple]
@@ -66,6 +72,7 @@ __all__ = [
     "POSE_LOSSES",
     "POSE_LOSS_KINDS",
     "contrastive_loss",
+    "config_pose_loss",
     "contrastive_paper_loss",
     "get_loss",
     "loss_defaults",

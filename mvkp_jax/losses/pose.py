@@ -20,6 +20,8 @@ from mvkp_jax import registry
 from mvkp_jax.decoding import HEADS, encode_angles
 from mvkp_jax.geometry import AngleBins, PoseBins
 
+DEFAULT_WEIGHTS = (1.0, 0.5, 0.5)  # azimuth, elevation, tilt: ``pose_loss``'s head weights
+
 
 @dataclasses.dataclass(frozen=True)
 class SoftLabel:
@@ -62,7 +64,7 @@ def soft_label_nll(logits: jax.Array, target: jax.Array, bins: AngleBins,
 
 
 def pose_loss(logits: Mapping[str, jax.Array], angles: jax.Array, bins: PoseBins, *,
-              kind: str, weights: Sequence[float] = (1.0, 0.5, 0.5)
+              kind: str, weights: Sequence[float] = DEFAULT_WEIGHTS
               ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Weighted sum of the three heads' soft-label losses.
 
@@ -120,3 +122,20 @@ def get_pose_loss(name: str, **kwargs) -> PoseLossFn:
                              f"{sorted(set(kwargs) - {'weights'})}; valid: ['weights']")
         return functools.partial(fn, **kwargs)
     return registry.bind(fn, kwargs, kind="pose loss", name=name)
+
+
+def config_pose_loss(name: str, weights: Sequence[float]) -> PoseLossFn:
+    """``get_pose_loss(name, weights=weights)`` for a config's ``pose.loss`` and
+    ``pose.loss_weights``; an import-path loss that takes no ``weights`` is built without
+    them (weights other than ``DEFAULT_WEIGHTS`` are then a ``ConfigError``)."""
+    from mvkp_jax.errors import ConfigError
+
+    weights = tuple(float(w) for w in weights)
+    if registry.is_import_path(name):
+        accepted = registry.accepted_keywords(registry.resolve(name, POSE_LOSSES, "pose loss"))
+        if accepted is not None and "weights" not in accepted:
+            if weights != DEFAULT_WEIGHTS:
+                raise ConfigError(f"pose loss {name!r} takes no weights: leave "
+                                  f"pose.loss_weights at {DEFAULT_WEIGHTS}; got {weights}")
+            return get_pose_loss(name)
+    return get_pose_loss(name, weights=weights)

@@ -9,13 +9,18 @@ Layout (``workdir.stage_dir``): ``<workdir>/checkpoints/<stage>/<step>/`` for th
 ``keep`` steps and
 ``<workdir>/checkpoints/<stage>_best/<step>/`` for the best one by a validation metric.
 Each step directory also holds ``sha256.json``, the SHA-256 of every file Orbax wrote there;
-a restore verifies it first and names the step whose files changed (a bit flip on disk
-otherwise restores silently with other numbers). Steps saved before checksums existed
-restore unverified.
+a restore verifies those files first and names the step whose files changed or went missing
+(a bit flip on disk otherwise restores silently with other numbers). A file it does not list
+(a ``.DS_Store``, a note dropped there) is named in a warning and left alone, not taken for
+corruption. Steps saved before checksums existed restore unverified.
+
+``restore_best_or_last`` is the restore of a trained model: the best checkpoint, or, when
+there is none or it does not restore, the stage's last one with a warning.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -62,14 +67,20 @@ def verify_checksums(step_dir: Path, step: int) -> None:
     except (OSError, ValueError) as err:
         raise CheckpointError(f"checkpoint step {step} ({step_dir}): its {CHECKSUM_FILE} is "
                               f"unreadable ({err})") from err
+    if not isinstance(expected, dict):
+        raise CheckpointError(f"checkpoint step {step} ({step_dir}): its {CHECKSUM_FILE} holds "
+                              f"a {type(expected).__name__}, not digests")
     actual = _file_digests(step_dir)
-    bad = sorted(name for name in set(expected) | set(actual)
-                 if expected.get(name) != actual.get(name))
+    extra = sorted(set(actual) - set(expected))
+    if extra:  # not written by the save: nothing the restore reads is in doubt
+        logging.warning("checkpoint step %d (%s) holds extra files its %s does not list, "
+                        "ignored: %s", step, step_dir, CHECKSUM_FILE, ", ".join(extra[:5]))
+    bad = sorted(name for name in expected if expected[name] != actual.get(name))
     if bad:
         raise CheckpointError(
             f"checkpoint step {step} ({step_dir}) fails its checksum: {', '.join(bad[:3])}"
-            f"{' ...' if len(bad) > 3 else ''} changed since it was saved; the checkpoint is "
-            f"corrupt (delete {step_dir} to resume from an earlier step)")
+            f"{' ...' if len(bad) > 3 else ''} changed or missing since it was saved; the "
+            f"checkpoint is corrupt (delete {step_dir} to resume from an earlier step)")
 
 
 def _manager(directory: Path, *, keep: int | None, create: bool = True
@@ -126,11 +137,21 @@ class Checkpointer:
 
     @staticmethod
     def _save(manager: ocp.CheckpointManager, step: int, state: Any, meta: Mapping[str, Any]):
-        manager.save(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(dict(meta))), force=True)
-        manager.wait_until_finished()
+        step_dir = Path(manager.directory) / str(int(step))
+        try:
+            manager.save(int(step), args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(dict(meta))),
+                force=True)
+            manager.wait_until_finished()
+        except Exception as err:  # Orbax wraps OS errors; a full disk must name the folder
+            if isinstance(err, OSError) or "No space left" in str(err):
+                raise OSError(getattr(err, "errno", None) or errno.ENOSPC,
+                              f"saving checkpoint step {step} failed ({one_line(err)})",
+                              str(step_dir)) from err
+            raise
         if jax.process_index() == 0:
-            write_checksums(Path(manager.directory) / str(int(step)))
+            with atomic.naming(step_dir / CHECKSUM_FILE):
+                write_checksums(step_dir)
 
     def _open(self, *, best: bool, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
         """(manager, directory, step) of an existing checkpoint (default: the latest)."""
@@ -170,6 +191,26 @@ class Checkpointer:
                 self.best_value = None
         return restored["state"], dict(restored["meta"])
 
+    def restore_best_or_last(self, target: Any) -> tuple[Any, dict[str, Any], bool]:
+        """(state, meta, best?) of the best checkpoint, else of the latest one.
+
+        A best folder with no complete step, or whose step does not restore (corrupt,
+        another model), falls back to the last checkpoint with a warning naming why.
+        Raises:
+          CheckpointError: neither restores (the best's error when there is no last one).
+        """
+        if self.best_directory.exists():
+            try:
+                state, meta = self.restore(target, best=True)
+                return state, meta, True
+            except CheckpointError as err:
+                if not self.directory.exists():
+                    raise
+                logging.warning("the best checkpoint is unusable (%s): using the last "
+                                "checkpoint of %s instead", err, self.directory)
+        state, meta = self.restore(target)
+        return state, meta, False
+
     def read_meta(self, *, best: bool = False, step: int | None = None) -> dict[str, Any]:
         """The JSON meta of a checkpoint without restoring its arrays."""
         manager, directory, step = self._open(best=best, step=step)
@@ -184,3 +225,41 @@ class Checkpointer:
         for manager in (self._last, self._best):
             if manager is not None:
                 manager.close()
+
+
+def one_line(err: BaseException) -> str:
+    """The first line of an error's message, or its type name."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def newest_config(workdir: str | os.PathLike, stages: tuple[str, ...]
+                  ) -> tuple[dict[str, Any] | None, Path] | None:
+    """The resolved config stored in the newest checkpoint of ``stages`` that records one
+    (newest: by the time its step folder was written), and that step folder; None when no
+    stage has a complete checkpoint, (None, newest step folder) when none records a config.
+
+    Raises:
+      CheckpointError: a checkpoint's metadata does not read.
+    """
+    found = []
+    for stage in stages:
+        checkpointer = Checkpointer(workdir, stage)
+        for best in (False, True):
+            directory = checkpointer.best_directory if best else checkpointer.directory
+            if not directory.is_dir():
+                continue
+            try:
+                _, _, step = checkpointer._open(best=best, step=None)
+            except CheckpointError:
+                continue  # no complete step
+            found.append(((directory / str(step)).stat().st_mtime, directory / str(step),
+                          checkpointer, best, step))
+    if not found:
+        return None
+    found.sort(key=lambda item: item[0], reverse=True)
+    for _, where, checkpointer, best, step in found:
+        config = checkpointer.read_meta(best=best, step=step).get("config")
+        if isinstance(config, dict):
+            return config, where
+    return None, found[0][1]

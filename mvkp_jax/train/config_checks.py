@@ -7,7 +7,12 @@ absence (``config_schema.LEGACY_DEFAULTS``), and may extend ``GROWABLE_FIELDS`` 
 counts; a larger count continues the run, with the learning-rate schedule stretched to the
 new length from the resumed step on). Stage 1 may only grow while stage 2 has not started,
 since stage 2 starts from stage 1's final encoder. Every other difference needs a new
-workdir.
+workdir. A workdir whose config.json is gone is checked against the resolved config its
+newest checkpoint stores.
+
+``validate_config`` checks every value before any data is made: numbers, every enumerated
+field (``enumerated_fields``) and every component chosen by name or import path
+(``component_checks``).
 """
 
 from __future__ import annotations
@@ -51,6 +56,40 @@ def _int(config, path: str, minimum: int, why: str = "") -> str | None:
     return None
 
 
+def enumerated_fields() -> dict[str, tuple[str, ...]]:
+    """Every config field that takes one of a fixed set of strings, and that set. (Losses,
+    optimisers and schedules, which also take import paths, are ``component_checks``'.)"""
+    from mvkp_jax.correspondence import VARIANTS
+    from mvkp_jax.data.batch import SUPERVISIONS
+    from mvkp_jax.data.real import SOURCES
+    from mvkp_jax.decoding import DECODE_METHODS
+    from mvkp_jax.train.feature_cache import DTYPES
+
+    return {"method": METHODS, "data.source": ("synthetic", *sorted(SOURCES)),
+            "data.regime": REGIMES, "model.correspondence.variant": VARIANTS,
+            "descriptor.supervision": SUPERVISIONS, "pose.decode": DECODE_METHODS,
+            "pose.feature_cache_dtype": tuple(DTYPES)}
+
+
+def enum_problems(config: ml_collections.ConfigDict) -> list[str]:
+    """One message per enumerated field (``enumerated_fields``) whose value is not valid, and
+    for a ``category`` with no keypoint schema (built in or registered)."""
+    from mvkp_jax.keypoints import get_schema
+
+    problems = []
+    try:
+        get_schema(str(config.category))
+    except ValueError as err:
+        problems.append(f"category: {err}")
+    for path, valid in enumerated_fields().items():
+        node = config
+        for key in path.split("."):
+            node = node.get(key) if hasattr(node, "get") else None
+        if node not in valid:
+            problems.append(f"{path} must be one of {valid}; got {node!r}")
+    return problems
+
+
 def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -> None:
     """Raise ``ConfigError`` naming every invalid value, before data or training starts."""
     problems = [_int(config, path, minimum) for path, minimum in [
@@ -78,10 +117,7 @@ def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -
     if isinstance(size, int) and size > 0 and size % ENCODER_STRIDE_MULTIPLE:
         problems.append(f"data.image_size must be a multiple of {ENCODER_STRIDE_MULTIPLE} "
                         f"(the encoder's stride); got {size}")
-    if config.method not in METHODS:
-        problems.append(f"method must be one of {METHODS}; got {config.method!r}")
-    if config.data.regime not in REGIMES:
-        problems.append(f"data.regime must be one of {REGIMES}; got {config.data.regime!r}")
+    problems += enum_problems(config)
     for section in ("descriptor", "pose"):
         lr = config[section].learning_rate
         if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
@@ -90,6 +126,9 @@ def validate_config(config: ml_collections.ConfigDict, *, stages: str = "all") -
         problems.append("stages='descriptor' needs method='method' (the baseline has no "
                         "descriptor stage)")
     problems = [p for p in problems if p]
+    if not problems:  # components by name or import path, tried on tiny inputs
+        from mvkp_jax.train.component_checks import component_problems
+        problems += component_problems(config)
     if not problems and config.method == "method":
         # The pose model's own checks (part dropout, layout jitter, views against bins), so
         # that a bad stage-2 value stops the run before stage 1 trains, not after it.
@@ -130,19 +169,58 @@ def resume_differences(stored: Mapping[str, Any], config: ml_collections.ConfigD
     return differences
 
 
-def check_resume(config: ml_collections.ConfigDict, workdir: Path) -> None:
-    """Raise ``ConfigError`` when ``workdir`` holds a config.json that ``config`` may not
-    resume (module docstring); nothing is written either way."""
+def _checkpoint_config(workdir: Path) -> tuple[dict[str, Any], str] | None:
+    """The config stored in the workdir's newest checkpoint and where (None: no checkpoint).
+    Stages copied in by ``workdir.copy_stage`` are left out: they hold their source's config.
+
+    Raises ``ConfigError`` when checkpoints exist but record no config."""
+    from mvkp_jax.train.checkpoint import newest_config
+    from mvkp_jax.train.experiment_state import STAGES
+
+    own = tuple(s for s in STAGES if s not in wd.shared_stages(workdir))
+    found = newest_config(workdir, own)
+    if found is None:
+        return None
+    stored, where = found
+    if stored is None:
+        raise ConfigError(f"{wd.config_path(workdir)} is missing and the checkpoints (newest "
+                          f"{where}) record no config: restore config.json or use a new "
+                          "workdir")
+    return stored, f"the config stored in checkpoint {where} ({wd.CONFIG_FILE} is missing)"
+
+
+def stored_config(workdir: Path) -> tuple[dict[str, Any], str] | None:
+    """(the config a workdir was made with, where it was read), or None for a new workdir.
+
+    It is config.json; when that is gone but checkpoints exist, the resolved config stored
+    in the newest checkpoint (every checkpoint's meta holds it), so that deleting
+    config.json does not turn off the resume check."""
     path = wd.config_path(workdir)
     if not path.exists():
-        return
+        return _checkpoint_config(workdir)
     try:
         stored = json.loads(path.read_text())
     except (OSError, ValueError) as err:
         raise ConfigError(f"{path} is unreadable ({err}): use a new workdir") from err
+    if not isinstance(stored, dict):
+        raise ConfigError(f"{path} holds a {type(stored).__name__}, not a config: use a new "
+                          "workdir")
+    return stored, str(path)
+
+
+def check_resume(config: ml_collections.ConfigDict, workdir: Path) -> None:
+    """Raise ``ConfigError`` when ``workdir`` was made with a config (``stored_config``:
+    config.json, or its newest checkpoint's when config.json is gone) that ``config`` may
+    not resume (module docstring); nothing is written either way. A run that may resume
+    a workdir without config.json writes it again (``pipeline``)."""
+    found = stored_config(workdir)
+    if found is None:
+        return
+    stored, source = found
     differences = resume_differences(stored, config, workdir=workdir)
     if differences:
+        via = "" if source == str(wd.config_path(workdir)) else f" (read from {source})"
         raise ConfigError(
-            f"{workdir} was made with another config ({'; '.join(differences)}): use a new "
-            f"workdir (a resumed run may only change {', '.join(RESUMABLE_FIELDS)} and "
+            f"{workdir} was made with another config ({'; '.join(differences)}){via}: use a "
+            f"new workdir (a resumed run may only change {', '.join(RESUMABLE_FIELDS)} and "
             f"increase {', '.join(GROWABLE_FIELDS)})")

@@ -63,6 +63,8 @@ def run_loop(*, stage: str, state: TrainState, train_step: Callable[[TrainState,
     # A stage that was finished when this run started was evaluated by the run that finished
     # it: evaluating again would only append a duplicate row (resume is idempotent).
     finished_before = start is not None and step >= loop.num_steps
+    if start is not None and not finished_before:
+        writer.mark_resume(step, stage=stage)  # rows a killed run logged after it: superseded
 
     def save(step_: int, st: TrainState) -> None:
         checkpointer.save(step_, st, {**meta, "stage": stage, "step": step_,
