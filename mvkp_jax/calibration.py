@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -78,9 +79,34 @@ class PlattCalibration:
         try:
             fields = json.loads(path.read_text())
             fields.pop("method", None)
-            return cls(**fields)
-        except (json.JSONDecodeError, TypeError) as err:
+            calibration = cls(**fields)
+        except (json.JSONDecodeError, TypeError, AttributeError) as err:
             raise ValueError(f"{path} is not a calibration file ({err})") from err
+        problem = calibration.problem()
+        if problem is not None:
+            raise ValueError(f"{path} cannot be used: {problem}")
+        return calibration
+
+    def problem(self) -> str | None:
+        """Why this calibration cannot be applied (naming the field), or None."""
+        def number(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        for name in ("a", "b", "threshold_deg", "half_width_deg"):
+            if not number(getattr(self, name)):
+                return f"{name} must be a finite number; got {getattr(self, name)!r}"
+        for name in ("threshold_deg", "half_width_deg"):
+            if not 0 < getattr(self, name) <= 180:
+                return f"{name} must be in (0, 180] degrees; got {getattr(self, name)!r}"
+        for name in ("n", "num_correct"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                return f"{name} must be a count (an integer >= 0); got {value!r}"
+        if not isinstance(self.checkpoint, dict):
+            return f"checkpoint must be an object; got {self.checkpoint!r}"
+        if not isinstance(self.test_time_flip, bool):
+            return f"test_time_flip must be true or false; got {self.test_time_flip!r}"
+        return None
 
 
 def fit_platt(raw: np.ndarray, correct: np.ndarray, *, l2: float = 1e-4,

@@ -12,12 +12,25 @@ only the encoder on the query, the correspondence maps and the pose network. The
 needs no templates.
 
 ``confidence`` is P(geodesic error < pi/6), calibrated on the validation split (see
-``mvkp_jax.calibration``); where the workdir has no ``calibration.json`` (or one fitted for
-another checkpoint) it is the raw score and ``calibrated`` is False.
+``mvkp_jax.calibration``); where the workdir has no usable ``calibration.json`` (or one fitted
+for another checkpoint) it is the raw score and ``calibrated`` is False.
+
+``ood_score`` (the method only) says how unlike the training crops an input is: 1 minus the
+mean, over the m*N template keypoints, of how far the keypoint's best match stands out: the
+peak relu-cosine similarity between its descriptor and the query's descriptor cells, less the
+mean over the cells (``ood_statistic``); higher is more out of distribution. (The peak alone
+let noise through: noise matches every keypoint fairly everywhere, a crop sharply somewhere.)
+It comes with ``predict(..., ood=True)`` and by default from ``predict_files``, for one more
+encoder pass. ``in_distribution`` is ``ood_score <= ood_threshold``, the ``OOD_QUANTILE``
+quantile of the score over the workdir's validation images (at most
+``OOD_REFERENCE_IMAGES``), computed on first use and kept in memory only: nothing is written
+to the workdir. The baseline has no templates, so both are unknown there (NaN and None), as
+is ``in_distribution`` when the workdir's validation split cannot be read.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -39,6 +52,18 @@ from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaselin
 from mvkp_jax.test_time_flip import with_test_time_flip
 
 OUTPUT_KEYS = ("azimuth", "elevation", "tilt", "confidence", "raw_confidence", "calibrated")
+OOD_KEYS = ("ood_score", "in_distribution")  # with ood=True (predict_files' default)
+OOD_QUANTILE = 0.99
+OOD_REFERENCE_IMAGES = 512
+_UNSET = object()
+
+
+def ood_statistic(similarities: jax.Array) -> jax.Array:
+    """relu-cosine similarity maps (B, h, w, m*N) -> (B,) in [0, 1]: 1 - mean over keypoints
+    of (the map's peak - the map's mean). Low when every template keypoint matches one place
+    of the query clearly better than the rest; high for a blank, noise or another object."""
+    contrast = jnp.max(similarities, axis=(1, 2)) - jnp.mean(similarities, axis=(1, 2))
+    return 1.0 - jnp.mean(contrast, axis=-1)
 
 
 class PoseEstimator:
@@ -73,6 +98,7 @@ class PoseEstimator:
         self._graphdef, self._state = nnx.split(model)
         self.templates = templates
         self.template_desc = None
+        self._ood_threshold: Any = _UNSET
         if self.method == "method":
             if templates is None:
                 raise ValueError("the method's PoseEstimator needs the template views")
@@ -82,7 +108,7 @@ class PoseEstimator:
             self.template_desc = self._template_fn(self._state, images, keypoints)
             correspondence.check_finite("template descriptors", self.template_desc)
         self._predict = jax.jit(self._logits)
-        self._decode_fn = jax.jit(self._angles_and_score, static_argnums=3)
+        self._decode_fn = jax.jit(self._angles_and_score, static_argnums=(3, 4))
 
     @property
     def model(self) -> nnx.Module:
@@ -107,10 +133,22 @@ class PoseEstimator:
             return with_test_time_flip(logits, self.bins)(images)
         return logits(images)
 
-    def _angles_and_score(self, state, images, template_desc, half_width):
+    def _ood_scores(self, state, images, template_desc):
+        """(B, H, W, 3) -> ``ood_statistic`` (B,) of the un-flipped images; NaN for the
+        baseline."""
+        if template_desc is None:
+            return jnp.full(images.shape[:1], jnp.nan, jnp.float32)
+        model = nnx.merge(self._graphdef, state)
+        sims = correspondence.similarity_maps(model.encoder(images), template_desc)
+        return ood_statistic(sims)
+
+    def _angles_and_score(self, state, images, template_desc, half_width, ood):
         logits = self._logits(state, images, template_desc)
         angles, _ = decode_angles(logits, self.bins, method=self.decode)
-        return angles, pose_score(logits, self.bins, angles, half_width=half_width)
+        score = pose_score(logits, self.bins, angles, half_width=half_width)
+        if not ood:
+            return angles, score, jnp.zeros_like(score)
+        return angles, score, self._ood_scores(state, images, template_desc)
 
     def logits_fn(self, images: jax.Array) -> dict[str, jax.Array]:
         """images (B, H, W, 3) float in [0, 1] -> logits (with the cached template
@@ -201,22 +239,68 @@ class PoseEstimator:
         correspondence.check_finite("images", batch)
         return batch
 
-    def _run(self, batch: np.ndarray, batch_size: int | None) -> tuple[np.ndarray, np.ndarray]:
-        """Angles (B, 3) and raw scores (B,) of prepared crops, in chunks of ``batch_size``
-        (the last padded, so one compilation serves every chunk); None: one pass."""
+    def _run(self, batch: np.ndarray, batch_size: int | None, ood: bool = False
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Angles (B, 3), raw scores (B,) and OOD scores (B,; zeros unless ``ood``) of
+        prepared crops, in chunks of ``batch_size`` (the last padded, so one compilation
+        serves every chunk); None: one pass."""
         size = batch_size or len(batch)
         return map_batches(lambda x: tuple(self._decode_fn(self._state, x, self.template_desc,
-                                                           float(self.half_width))),
+                                                           float(self.half_width), ood)),
                            batch, size)
 
-    def _outputs(self, angles: np.ndarray, raw: np.ndarray) -> dict[str, np.ndarray]:
-        conf = self.calibration(raw) if self.calibration is not None else raw
-        return {"azimuth": angles[:, 0], "elevation": angles[:, 1], "tilt": angles[:, 2],
-                "confidence": np.asarray(conf, np.float64),
-                "raw_confidence": np.asarray(raw, np.float64),
-                "calibrated": np.full(len(raw), self.calibration is not None)}
+    @property
+    def ood_threshold(self) -> float | None:
+        """The ``OOD_QUANTILE`` quantile of ``ood_score`` over the workdir's validation
+        images, computed on first use (None: the baseline, or no readable val split)."""
+        if self._ood_threshold is _UNSET:
+            self._ood_threshold = self._ood_reference_threshold()
+        return self._ood_threshold
 
-    def predict(self, images: Any, *, batch_size: int | None = None) -> dict[str, np.ndarray]:
+    @ood_threshold.setter
+    def ood_threshold(self, value: float | None) -> None:
+        self._ood_threshold = value
+
+    def _ood_reference_threshold(self) -> float | None:
+        if self.method != "method" or self.workdir is None:
+            return None
+        from mvkp_jax.data import sources  # only here: plain predict needs no data code
+
+        try:
+            if not sources.splits_ready(self.config, self.workdir):
+                raise FileNotFoundError("the validation split is not in the workdir")
+            images = sources.load_split(self.config, self.workdir, "val")["image"]
+        except (OSError, ValueError, KeyError) as err:
+            logging.warning("no ood threshold: %s", err)
+            return None
+        images = np.asarray(images[:OOD_REFERENCE_IMAGES], np.float32)
+        if len(images) == 0:
+            return None
+        scores = self._run(images, 8, ood=True)[2]
+        return float(np.quantile(scores, OOD_QUANTILE))
+
+    def _outputs(self, angles: np.ndarray, raw: np.ndarray, ood: np.ndarray | None
+                 ) -> dict[str, np.ndarray]:
+        """``predict``'s dict; the ``OOD_KEYS`` only when ``ood`` (B,) is given."""
+        raw = np.asarray(raw, np.float64)
+        conf, calibrated = raw, np.zeros(len(raw), bool)
+        if self.calibration is not None:
+            with np.errstate(invalid="ignore", over="ignore"):
+                cal = np.asarray(self.calibration(raw), np.float64)
+            calibrated = np.isfinite(cal)  # a NaN is never written as a confidence
+            conf = np.where(calibrated, cal, raw)
+        out = {"azimuth": angles[:, 0], "elevation": angles[:, 1], "tilt": angles[:, 2],
+               "confidence": conf, "raw_confidence": raw, "calibrated": calibrated}
+        if ood is None:
+            return out
+        ood = np.asarray(ood, np.float64)
+        threshold = self.ood_threshold if np.isfinite(ood).any() else None
+        inside = np.array([None if threshold is None or not np.isfinite(o)
+                           else bool(o <= threshold) for o in ood], dtype=object)
+        return {**out, "ood_score": ood, "in_distribution": inside}
+
+    def predict(self, images: Any, *, batch_size: int | None = None, ood: bool = False
+                ) -> dict[str, np.ndarray]:
         """Viewpoints of object crops.
 
         Args:
@@ -224,48 +308,60 @@ class PoseEstimator:
             (H, W, 3) crops; NumPy or JAX.
           batch_size: run in padded chunks of this size (one compilation for any B);
             default one pass over all B.
+          ood: also return the ``OOD_KEYS`` (one more encoder pass).
         Returns:
           (B,) arrays: "azimuth", "elevation", "tilt" degrees in the Pascal3D+ convention of
           ``mvkp_jax.geometry``; "confidence" P(geodesic error < pi/6) calibrated on the
           validation split; "raw_confidence" the uncalibrated ``decoding.pose_score``;
-          "calibrated" (bool) whether "confidence" is calibrated (False: it is the raw score).
+          "calibrated" (bool) whether "confidence" is calibrated (False: it is the raw score);
+          with ``ood``, "ood_score" (float, NaN for the baseline) and "in_distribution"
+          (object: True, False or None when unknown), the module docstring's input check.
         """
-        return self._outputs(*self._run(self.prepare(images), batch_size))
+        angles, raw, scores = self._run(self.prepare(images), batch_size, ood)
+        return self._outputs(angles, raw, scores if ood else None)
 
-    def predict_files(self, paths: Sequence[str | Path],
+    def predict_files(self, paths: str | os.PathLike | Sequence[str | os.PathLike],
                       boxes: Mapping[str, Sequence[float]] | None = None, *,
                       batch_size: int = 8,
-                      on_error: Callable[[str, Exception], None] | None = None
-                      ) -> dict[str, Any]:
+                      on_error: Callable[[str, Exception], None] | None = None,
+                      ood: bool = True) -> dict[str, Any]:
         """Viewpoints of image files, decoded and cropped one at a time.
 
         Args:
-          paths: image files (anything OpenCV decodes: PNG, JPEG, TIFF, ...).
-          boxes: maps a path (as given) or a file name to [x1, y1, x2, y2] pixels; that
-            image is cropped to its box first, with the training preprocessing.
+          paths: image files (anything OpenCV decodes: PNG, JPEG, TIFF, ...), or one.
+          boxes: maps a path (matched as resolved: ``./a.png`` is ``a.png``) or a file name
+            (when one image has it) to [x1, y1, x2, y2] pixels of the upright image
+            (``image_files.check_box``); that image is cropped to its box first, with the
+            training preprocessing. Keys that match no image are logged as a warning.
           batch_size: images per forward pass (the last batch is padded).
           on_error: called with (path, error) for an image that cannot be used, which is
             then skipped; None raises ``image_files.ImageError`` naming the file.
+          ood: also return the ``OOD_KEYS`` (``predict``).
         Returns:
           ``predict``'s keys for the images predicted, in input order, plus "image": their
           paths (str).
         """
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive; got {batch_size}")
-        boxes = boxes or {}
+        if isinstance(paths, (str, os.PathLike)):
+            paths = [paths]  # one file, not the characters of its name
+        paths = [os.fspath(p) for p in paths]
+        boxes, unmatched = image_files.match_boxes(paths, boxes or {})
+        if unmatched:
+            logging.warning("%d box key(s) match no image: %s", len(unmatched),
+                            ", ".join(unmatched))
         done: list[str] = []
-        angles, raws = [np.zeros((0, 3), np.float32)], [np.zeros(0, np.float32)]
+        parts = [(np.zeros((0, 3), np.float32), np.zeros(0, np.float32),
+                  np.zeros(0, np.float32))]
         crops: list[np.ndarray] = []
 
         def flush():
             if crops:
-                a, s = self._run(np.stack(crops), batch_size)
-                angles.append(a)
-                raws.append(s)
+                parts.append(self._run(np.stack(crops), batch_size, ood))
                 crops.clear()
 
-        for path in map(str, paths):
-            box = boxes.get(path, boxes.get(Path(path).name))
+        for path in paths:
+            box = boxes.get(path)
             try:
                 crop = image_files.load_crop(path, box, self.image_size)
             except (image_files.ImageError, ValueError, OSError) as err:
@@ -280,4 +376,5 @@ class PoseEstimator:
             if len(crops) == batch_size:
                 flush()
         flush()
-        return {"image": done, **self._outputs(np.concatenate(angles), np.concatenate(raws))}
+        angles, raw, scores = (np.concatenate(x) for x in zip(*parts))
+        return {"image": done, **self._outputs(angles, raw, scores if ood else None)}
