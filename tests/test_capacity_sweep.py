@@ -60,6 +60,8 @@ def test_steady_rate_skips_the_compiling_window_and_other_stages(tmp_path):
         sweep_plan.steady_rate(tmp_path)
 
 
+# Over 30 s on 2 cores: the command end to end, in one process: two rate probes of 30 steps
+# (the least it accepts) and three stage-1 trainings, each evaluated.
 def test_sweep_command_writes_budget_and_table(tmp_path):
     cmd = [sys.executable, "-m", "experiments.capacity_sweep",
            "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}",

@@ -5,11 +5,12 @@ existed before the run byte-identical afterwards.
 
 Each case runs in its own folder, populated from templates made once (a user's photo
 folder, a stored workdir, a made data set, a workdir with bit-flipped checkpoints), so the
-cases run in parallel and a changed file is the case's own doing. ``experiments.predict`` is
-not in the table: its file handling is being rewritten separately.
+cases run in parallel and a changed file is the case's own doing. Each case is a real
+process, forked from one warm interpreter (``cli_fork``) rather than started cold; the
+forked runs are checked against plain ``python -m`` runs here and in ``test_cli_help.py``.
+``experiments.predict`` is not in the table: its file handling is being rewritten separately.
 """
 
-import concurrent.futures
 import json
 import os
 import shutil
@@ -29,6 +30,7 @@ from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.experiment_state import stage_train_state
 from mvkp_jax.workdir import save_config
 
+import cli_fork
 from test_cli_safety import ENV, REPO, _user_folder, assert_unchanged, snapshot
 
 SMOKE = "--config=experiments/configs/smoke.py"
@@ -225,36 +227,38 @@ CASES = [
 ]
 
 
-def _run_case(case, base: Path, templates: Path) -> dict:
-    name, module, args, _, setup, _ = case
-    case_dir = base / name
-    case_dir.mkdir()
-    holder = setup(case_dir, templates) if setup else None
-    before = snapshot(case_dir)
-    try:
-        proc = subprocess.run(
-            [sys.executable, "-m", f"experiments.{module}",
-             *[a.format(d=case_dir) for a in args]],
-            cwd=REPO, env=ENV, capture_output=True, text=True, timeout=300, check=False)
-    finally:
-        if holder is not None:
-            holder.kill()
-            holder.wait()
-    return {"proc": proc, "before": before, "dir": case_dir}
+def _argv(case, case_dir: Path) -> list[str]:
+    return [a.format(d=case_dir) for a in case[2]]
 
 
 @pytest.fixture(scope="module")
 def results(templates, tmp_path_factory, request):
-    """Every selected case's run (all at once, in parallel)."""
+    """Every selected case's run (all at once, in parallel): each a real process, forked
+    from a warm interpreter (``cli_fork``) so that ~50 runs do not each pay JAX's start-up;
+    ``test_forked_runs_are_what_python_m_gives`` checks that this changes nothing."""
     selected = {item.callspec.params["case"][0] for item in request.session.items
                 if item.path == request.path and hasattr(item, "callspec")
                 and "case" in item.callspec.params}
     base = tmp_path_factory.mktemp("cases")
-    workers = max(2, min(4, os.cpu_count() or 2))
-    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-        futures = {case[0]: pool.submit(_run_case, case, base, templates) for case in CASES
-                   if case[0] in selected}
-        return {name: future.result() for name, future in futures.items()}
+    cases = [case for case in CASES if case[0] in selected]
+    holders, before = [], {}
+    try:
+        for case in cases:
+            case_dir = base / case[0]
+            case_dir.mkdir()
+            holder = case[4](case_dir, templates) if case[4] else None
+            if holder is not None:
+                holders.append(holder)
+            before[case[0]] = snapshot(case_dir)
+        workers = max(2, min(4, os.cpu_count() or 2))
+        procs = cli_fork.run_many([(case[1], _argv(case, base / case[0])) for case in cases],
+                                  env=ENV, workers=workers, timeout=300)
+    finally:
+        for holder in holders:
+            holder.kill()
+            holder.wait()
+    return {case[0]: {"proc": proc, "before": before[case[0]], "dir": base / case[0]}
+            for case, proc in zip(cases, procs)}
 
 
 def test_the_table_is_about_thirty_cases():
@@ -286,3 +290,31 @@ def test_verbose_shows_the_traceback(tmp_path):
         check=False)
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert "Traceback" in proc.stderr and "FileNotFoundError" in proc.stderr, proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize("name", ["train-unknown-flag", "evaluate-bit-flip",
+                                  "make_data-fractions-sum"])
+def test_forked_runs_are_what_python_m_gives(templates, tmp_path, name):
+    """The table's runner (``cli_fork``) against a plain ``python -m`` subprocess: the same
+    exit status, stdout and stderr (its error line where the run logs first), for a flag
+    error, a run that builds models and reads checkpoints, and a check in a tool's main."""
+    case = next(c for c in CASES if c[0] == name)
+    runs = {}
+    for how in ("python_m", "forked"):
+        case_dir = tmp_path / how
+        case_dir.mkdir()
+        if case[4]:
+            case[4](case_dir, templates)
+        args = _argv(case, case_dir)
+        if how == "forked":
+            proc = cli_fork.run(case[1], args, env=ENV, timeout=300)
+        else:
+            proc = subprocess.run([sys.executable, "-m", f"experiments.{case[1]}", *args],
+                                  cwd=REPO, env=ENV, capture_output=True, text=True,
+                                  timeout=300, check=False)
+        stderr = proc.stderr.replace(str(case_dir), "{d}")
+        if not case[5]:  # it logs first (time stamps, thread ids): its last line, the error
+            stderr = (stderr.strip().splitlines() or [""])[-1]
+        runs[how] = (proc.returncode, proc.stdout.replace(str(case_dir), "{d}"), stderr)
+    assert runs["forked"] == runs["python_m"]
+    assert runs["forked"][0] == 2

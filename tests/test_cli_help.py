@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+import cli_fork
 from mvkp_jax import runtime
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,11 +24,18 @@ def _docstring_lines(source: str) -> list[str]:
     return [line.rstrip() for line in match.group(1).splitlines() if line.strip()]
 
 
+@pytest.fixture(scope="module")
+def helps():
+    """``python -m experiments.<module> --help`` of every module, each a real process forked
+    from a warm interpreter (``cli_fork``; ``test_forked_helpfull_is_what_python_m_gives``)."""
+    return dict(zip(MODULES, cli_fork.run_many([(m, ["--help"]) for m in MODULES],
+                                               timeout=300)))
+
+
 @pytest.mark.parametrize("module", MODULES)
-def test_help_shows_the_docstring_and_every_flag(module):
+def test_help_shows_the_docstring_and_every_flag(helps, module):
     source = (REPO / "experiments" / f"{module}.py").read_text()
-    out = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--help"], cwd=REPO,
-                         capture_output=True, text=True, timeout=120, check=False)
+    out = helps[module]
     # absl's --help exits with status 1 after printing the usage to stdout.
     assert out.returncode in (0, 1) and "flags:" in out.stdout, out.stderr[-2000:]
     printed = [line.rstrip() for line in out.stdout.splitlines()]
@@ -39,6 +47,20 @@ def test_help_shows_the_docstring_and_every_flag(module):
     for name in defined:
         assert name in helps, f"--{name} missing from --help of {module}"
         assert helps[name].strip(), f"--{name} of {module} has no help text"
+
+
+@pytest.mark.parametrize("module", ["make_data", "train", "evaluate", "ablations"])
+def test_forked_helpfull_is_what_python_m_gives(module):
+    """``cli_fork``'s warm interpreter defines no flag of its own and hides no import-time
+    output: ``--helpfull`` (every defined flag of every module) prints the same stdout and
+    stderr as a plain ``python -m`` run (the tools of ``test_cli_fuzz.py``'s table)."""
+    real = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--helpfull"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
+    forked = cli_fork.run(module, ["--helpfull"], timeout=300)
+    assert forked.returncode != -14, "the forked run was stopped at its time limit"
+    assert "flags:" in real.stdout and "--helpfull" in real.stdout, real.stderr[-2000:]
+    assert (forked.returncode, forked.stdout, forked.stderr) == (
+        real.returncode, real.stdout, real.stderr)
 
 
 def test_backend_probe_lines_are_dropped_and_nothing_else():

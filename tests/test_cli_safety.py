@@ -390,6 +390,9 @@ def test_rerun_of_a_finished_stage_adds_no_rows(tmp_path):
     assert evals == [(4, 4.0), (6, 6.0)]
 
 
+# Over 30 s on 2 cores: two real pipeline runs on one workdir (stage 1 alone with its
+# evaluations, then `all` resuming there); that sequence is what is tested, so it cannot be
+# read from a workdir trained once for all (conftest's smoke_trained).
 @pytest.mark.slow
 def test_stages_descriptor_then_all_on_one_workdir(tmp_path):
     config = smoke.get_config()

@@ -12,8 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.configs import smoke
-from mvkp_jax import image_files, pipeline
+from mvkp_jax import image_files
 from mvkp_jax.data.sources import prepare_data
 from mvkp_jax.evaluation import load_predictions
 from mvkp_jax.inference import OUTPUT_KEYS, PoseEstimator
@@ -21,18 +20,11 @@ from mvkp_jax.train.checkpoint import CheckpointError
 from mvkp_jax.workdir import CALIBRATION_FILE
 
 
-@pytest.fixture(scope="module")
-def workdirs(tmp_path_factory):
-    """Trained and evaluated smoke workdirs: {"method": path, "baseline": path}."""
-    out = {}
-    for method in ("method", "baseline"):
-        config = smoke.get_config()
-        config.method = method
-        if method == "baseline":
-            config.descriptor.steps = config.pose.steps = 2
-        out[method] = tmp_path_factory.mktemp(method)
-        pipeline.train_and_evaluate(config, out[method])
-    return out
+@pytest.fixture
+def workdirs(smoke_trained, smoke_baseline_trained):
+    """Trained and evaluated smoke workdirs (conftest, shared and read-only): {"method": the
+    smoke config, "baseline": the baseline with 2 + 2 steps}."""
+    return {"method": smoke_trained.workdir, "baseline": smoke_baseline_trained.workdir}
 
 
 def _test_images(workdir):

@@ -13,6 +13,7 @@ from flax import nnx
 from experiments import predict as predict_cli
 from experiments.configs import smoke
 from mvkp_jax import losses, pipeline
+from mvkp_jax import workdir as wd
 from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.sources import prepare_data
 from mvkp_jax.evaluation import load_predictions
@@ -30,12 +31,12 @@ from mvkp_jax.train.state import make_train_step
 from mvkp_jax.train.writer import read_metrics
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    workdir = tmp_path_factory.mktemp("smoke")
-    config = smoke.get_config()
-    report = pipeline.train_and_evaluate(config, workdir)
-    return config, workdir, report
+@pytest.fixture
+def trained(smoke_trained):
+    """The smoke config, its trained and evaluated workdir (conftest, shared and read-only)
+    and the report train_and_evaluate returned."""
+    return (smoke_trained.config.copy_and_resolve_references(), smoke_trained.workdir,
+            smoke_trained.report)
 
 
 def test_report_files_and_metrics(trained):
@@ -115,8 +116,9 @@ def test_fit_gap_scores_as_the_report_and_writes_nothing(trained):
     assert {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()} == before
 
 
-def test_rerun_of_a_finished_workdir_trains_nothing(trained):
-    config, workdir, _ = trained
+def test_rerun_of_a_finished_workdir_trains_nothing(trained, tmp_path):
+    config, shared, _ = trained
+    workdir = shutil.copytree(shared, tmp_path / "copy")
     before = len(read_metrics(workdir))
     pipeline.train_and_evaluate(config, workdir, evaluate=False)
     after = read_metrics(workdir)[before:]
@@ -162,7 +164,7 @@ def test_predict_cli_skips_undecodable_images(trained, tmp_path):
     assert [Path(r["image"]).name for r in lines] == ["crop0.png", "crop1.png"]
     for r in lines:
         assert set(r) == {"image", "azimuth", "elevation", "tilt", "confidence",
-                          "raw_confidence", "calibrated"}
+                          "raw_confidence", "calibrated", "ood_score", "in_distribution"}
     # PNG round trip is lossless up to uint8 quantisation: same answer as in memory.
     direct = estimator.predict(images)
     np.testing.assert_allclose([r["azimuth"] for r in lines], direct["azimuth"], atol=1e-2)
@@ -198,16 +200,15 @@ def test_template_pool_cache_follows_the_seed(trained, tmp_path):
                                   first["angles"])
 
 
-def test_baseline_trains_and_evaluates(tmp_path):
-    config = smoke.get_config()
-    config.method = "baseline"
-    config.descriptor.steps = 2
-    config.pose.steps = 2
-    report = pipeline.train_and_evaluate(config, tmp_path)
+def test_baseline_trains_and_evaluates(smoke_baseline_trained):
+    # conftest trained it: the smoke config as the baseline, 2 + 2 steps
+    config, workdir = smoke_baseline_trained.config, smoke_baseline_trained.workdir
+    assert config.method == "baseline" and config.descriptor.steps == config.pose.steps == 2
+    report = smoke_baseline_trained.report
     assert report["method"] == "baseline"
     assert report["per_class"]["chair"]["med_err"] == pytest.approx(
-        np.median(load_predictions(tmp_path)["error_deg"]))
-    steps = [r["step"] for r in read_metrics(tmp_path, "baseline") if "loss" in r]
+        np.median(load_predictions(workdir)["error_deg"]))
+    steps = [r["step"] for r in read_metrics(workdir, "baseline") if "loss" in r]
     assert steps[-1] == 4  # the method's budget: descriptor + pose steps
 
 
@@ -253,7 +254,7 @@ def test_stage_2_seeds_change_the_result_and_the_same_seed_reproduces_it(trained
     predictions = {}
     for name, seed in (("seed1", 1), ("seed1_again", 1)):
         run = tmp_path / name
-        shutil.copytree(workdir / "checkpoints" / "descriptor", run / "checkpoints" / "descriptor")
+        wd.copy_stage(workdir, run, "descriptor")
         reseeded = config.copy_and_resolve_references()
         reseeded.seed = seed
         reseeded.data.root = str(workdir / "data" / config.category)
@@ -268,7 +269,7 @@ def test_stage_2_fine_tunes_only_the_layers_from_finetune_encoder_from(trained, 
     layers below the head keep stage 1's values, the head moves, and the model predicts."""
     config, workdir, _ = trained
     run = tmp_path / "head"
-    shutil.copytree(workdir / "checkpoints" / "descriptor", run / "checkpoints" / "descriptor")
+    wd.copy_stage(workdir, run, "descriptor")
     partial = config.copy_and_resolve_references()
     partial.data.root = str(workdir / "data" / config.category)
     partial.pose.finetune_encoder, partial.pose.finetune_encoder_from = False, "head"

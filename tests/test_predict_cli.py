@@ -11,8 +11,6 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments.configs import smoke
-from mvkp_jax import pipeline
 from mvkp_jax.data.sources import prepare_data
 
 REPO = Path(__file__).resolve().parents[1]
@@ -20,26 +18,22 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu",
        "MVKP_JAX_CACHE_DIR": str(REPO / ".cache" / "xla-tests")}
 
 
-def _trained(tmp_path_factory, method):
-    workdir = tmp_path_factory.mktemp(method)
-    config = smoke.get_config()
-    config.method = method
-    config.descriptor.steps = config.pose.steps = 2
-    pipeline.train_and_evaluate(config, workdir)
-    images = prepare_data(config, workdir).split_arrays("test")["image"][:2]
-    return workdir, np.round(images * 255).astype(np.uint8)
+def _trained(trained):
+    """A trained workdir of conftest's (shared, read-only) and two of its test crops."""
+    images = prepare_data(trained.config, trained.workdir).split_arrays("test")["image"][:2]
+    return trained.workdir, np.round(images * 255).astype(np.uint8)
 
 
 @pytest.fixture(scope="module")
-def method(tmp_path_factory):
+def method(smoke_trained):
     """A trained smoke method workdir and two of its test crops (uint8)."""
-    return _trained(tmp_path_factory, "method")
+    return _trained(smoke_trained)
 
 
 @pytest.fixture(scope="module")
-def baseline(tmp_path_factory):
-    """A trained smoke baseline workdir and two of its test crops (uint8)."""
-    return _trained(tmp_path_factory, "baseline")
+def baseline(smoke_baseline_trained):
+    """A trained smoke baseline workdir (2 + 2 steps) and two of its test crops (uint8)."""
+    return _trained(smoke_baseline_trained)
 
 
 def _predict(*args, env=None):
@@ -127,7 +121,7 @@ def test_bad_images_are_skipped_by_name_and_the_rest_predicted(baseline, tmp_pat
     assert [Path(r["image"]).name for r in records] == ["a0.png", "a1.png"]
     for r in records:
         assert set(r) == {"image", "azimuth", "elevation", "tilt", "confidence",
-                          "raw_confidence", "calibrated"}
+                          "raw_confidence", "calibrated", "ood_score", "in_distribution"}
         assert 0 <= r["azimuth"] < 360 and 0 <= r["confidence"] <= 1 and r["calibrated"]
     assert _snapshot(photos) == before
     # Atomic write: no temporary file left beside the output.

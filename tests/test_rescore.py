@@ -13,7 +13,6 @@ import pytest
 
 from experiments import rescore_plan as rescore
 from experiments.configs import smoke
-from mvkp_jax import pipeline
 from mvkp_jax import workdir as wd
 from mvkp_jax.data import sources
 from mvkp_jax.errors import ConfigError
@@ -24,11 +23,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """A trained smoke workdir (seed 0, 8 views per instance) and a seed-1 smoke set with
-    one view per instance: {"trained": workdir, "other": data root}."""
-    trained = tmp_path_factory.mktemp("trained")
-    pipeline.train_and_evaluate(smoke.get_config(), trained)
+def runs(tmp_path_factory, smoke_trained):
+    """A trained smoke workdir (seed 0, 8 views per instance; conftest's, shared and
+    read-only) and a seed-1 smoke set with one view per instance: {"trained": workdir,
+    "other": data root}."""
+    trained = smoke_trained.workdir
     config = smoke.get_config()
     config.seed, config.data.views_per_instance = 1, 1
     other = tmp_path_factory.mktemp("other")

@@ -24,10 +24,12 @@ PAUSE_STEP = 3  # smoke: 4 pose steps, checkpoints every 2
 
 
 @pytest.mark.slow
-def test_killed_in_stage_2_then_rerun_gives_the_uninterrupted_report(tmp_path):
+def test_killed_in_stage_2_then_rerun_gives_the_uninterrupted_report(tmp_path, smoke_trained):
     config = smoke.get_config()
     assert config.pose.steps == 4 and config.checkpoint.every == 2 and config.log_every == 1
-    want = pipeline.train_and_evaluate(config, tmp_path / "straight")
+    # The uninterrupted run: conftest's smoke training (this config, trained and evaluated).
+    assert smoke_trained.config.to_json() == config.to_json()
+    want, straight = smoke_trained.report, smoke_trained.workdir
 
     killed, cue, log = tmp_path / "killed", tmp_path / "cue", tmp_path / "child.log"
     with open(log, "w") as out:
@@ -51,7 +53,7 @@ def test_killed_in_stage_2_then_rerun_gives_the_uninterrupted_report(tmp_path):
     for key in ("med_err", "acc_pi_6"):
         assert got_m[key] == pytest.approx(want_m[key], abs=1e-4), key
         assert got_m["ci95"][key] == pytest.approx(want_m["ci95"][key], abs=1e-4), key
-    a, b = load_predictions(killed), load_predictions(tmp_path / "straight")
+    a, b = load_predictions(killed), load_predictions(straight)
     np.testing.assert_array_equal(a["true"], b["true"])
     np.testing.assert_allclose(a["predicted"], b["predicted"], atol=1e-3)
     np.testing.assert_allclose(a["confidence"], b["confidence"], atol=1e-5)
