@@ -146,8 +146,14 @@ BACK_FRONT_SIGN = 1.0
 
 
 def get_schema(category: str) -> KeypointSchema:
-    """The schema of ``category``; ValueError listing the valid names otherwise."""
+    """The schema of ``category``, built in or registered (``mvkp_jax.user_category``);
+    ValueError listing the valid names otherwise."""
     if category not in _SCHEMAS:
+        from mvkp_jax.user_category import registry  # lazy: user categories (README)
+
+        found = registry.find_schema(category)
+        if found is not None:
+            return found
         raise ValueError(f"unknown category {category!r}; valid: {', '.join(CATEGORIES)}")
     return _SCHEMAS[category]
 

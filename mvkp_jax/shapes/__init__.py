@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 from typing import Any, Callable
 
 import numpy as np
@@ -56,11 +57,29 @@ FAMILIES: dict[str, Family] = {
 }
 
 
+BUILT_IN = tuple(FAMILIES)
+
+
+def _user_family(category: str) -> Family | None:
+    """A user category's family (``mvkp_jax.user_category.registry``), or None."""
+    from mvkp_jax.user_category import registry  # lazy: it builds on this module
+
+    return registry.family(category)
+
+
+if os.environ.get("MVKP_CATEGORY_PATH"):  # user categories join the list (make_data's flag)
+    from mvkp_jax.user_category import registry as _registry
+
+    FAMILIES.update(_registry.families())
+
+
 def get_family(category: str) -> Family:
-    """The family of ``category``; ValueError listing the valid names otherwise."""
-    if category not in FAMILIES:
+    """The family of ``category``, built in or registered (``mvkp_jax.user_category``);
+    ValueError listing the valid names otherwise."""
+    found = FAMILIES.get(category) if category in BUILT_IN else _user_family(category)
+    if found is None:
         raise ValueError(f"unknown category {category!r}; expected one of {sorted(FAMILIES)}")
-    return FAMILIES[category]
+    return found
 
 
 def template_instance(category: str) -> ShapeInstance:
