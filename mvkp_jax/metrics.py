@@ -149,15 +149,11 @@ WINDOW_DEG = 20.0
 _CHANCE_OFFSETS = np.arange(-180.0, 180.0, 0.5) + 0.25
 
 
-def _wrap_deg(x: np.ndarray) -> np.ndarray:
-    return np.mod(x + 180.0, 360.0) - 180.0
-
-
 def _failure_mode_index(offsets: np.ndarray, true_azimuth: np.ndarray) -> np.ndarray:
     """Index into ``FAILURE_MODES`` of failures at signed azimuth ``offsets`` (any shape)
     whose true azimuth is ``true_azimuth`` (broadcast against it), by the rules above."""
     mag = np.abs(offsets)
-    twin = np.abs(_wrap_deg(true_azimuth + offsets - (180.0 - true_azimuth))) <= WINDOW_DEG
+    twin = geometry.azimuth_gap(true_azimuth + offsets, 180.0 - true_azimuth) <= WINDOW_DEG
     quarter = mag < 135.0
     rules = [mag < NEAR_DEG, twin, np.abs(mag - 90.0) <= WINDOW_DEG,
              quarter, mag >= 180.0 - WINDOW_DEG]
