@@ -247,7 +247,7 @@ def main() -> None:
         rates.append(gemm_rate_flops())
         # JAX first, NumPy after, then a pause: NumPy's OpenBLAS worker threads keep spinning
         # on both cores for a while after each call, and timed before a JAX case they made it
-        # up to 1.4x slower (measured in session 12: B=8 56x56 d=64, 2.06 -> 1.52 ms).
+        # up to 1.4x slower (measured 2026-12-21: B=8 56x56 d=64, 2.06 -> 1.52 ms).
         jax_outputs = []
         for i, (q, kd) in enumerate(inputs):
             c_us, us, out_jax = time_jax(q, kd, temperature, **timing)

@@ -42,7 +42,7 @@ from benchmarks.harness import (
     output_paths,
     write_results,
 )
-from experiments.configs import default as default_config
+from mvkp_jax.configs import default as default_config
 from mvkp_jax import runtime
 from mvkp_jax.data.clean_renders import render_template_views
 from mvkp_jax.inference import PoseEstimator

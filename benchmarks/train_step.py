@@ -51,8 +51,8 @@ from benchmarks.harness import (
     write_results,
 )
 from benchmarks.peers.subprocess_peer import REPO_ROOT, run_torch_script, torch_python
-from experiments.configs import default as default_config
-from experiments.configs import paper as paper_config
+from mvkp_jax.configs import default as default_config
+from mvkp_jax.configs import paper as paper_config
 from mvkp_jax import losses, runtime
 from mvkp_jax.decoding import encode_angles
 from mvkp_jax.keypoints import get_schema

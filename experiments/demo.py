@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from absl import app, flags
 
-from experiments.configs import quick
-from experiments.demo_headline import headline
 from mvkp_jax import descriptor_report, pipeline, plots, runtime
+from mvkp_jax.analysis.headline import headline
+from mvkp_jax.configs import quick
 from mvkp_jax.data.sources import load_split, prepare_data
 
 _WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Where the demo writes everything.")

@@ -29,7 +29,7 @@ import json
 
 from absl import app, flags
 
-from experiments import cli
+from mvkp_jax import cli
 
 
 def _define_flags() -> None:

@@ -6,8 +6,9 @@ r"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.d
       [--test_views_per_instance=1]
 
 ``--split_fractions`` are the instance fractions of (train, val, test[, test_ood[,
-test_appearance]]), summing to 1; e.g. a scoring set for ``experiments.rescore`` with many
-held-out-style chairs: ``--views_per_instance=1 --split_fractions=0.05,0.15,0.3,0.5``
+test_appearance]]), summing to 1; e.g. a scoring set for ``experiments.evaluate
+--data_root`` with many held-out-style chairs: ``--views_per_instance=1
+--split_fractions=0.05,0.15,0.3,0.5``
 (RESULTS.md, "Full style coverage, and 1,200 held-out-style chairs").
 ``--nohold_out_styles`` draws every split from every style (then no test_ood fraction).
 ``--test_views_per_instance=1`` renders one view of each object of the scored splits
@@ -30,7 +31,7 @@ from pathlib import Path
 
 from absl import app, flags
 
-from experiments import cli
+from mvkp_jax import cli
 from mvkp_jax.data import synthetic
 from mvkp_jax.shapes import FAMILIES
 

@@ -1,6 +1,6 @@
 r"""Train (and evaluate) one experiment.
 
-  python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/quick
+  python -m experiments.train --config=quick --workdir=runs/quick
   python -m experiments.train --config=experiments/configs/quick.py --workdir=runs/q5 \
       --config.model.num_views=5
   python -m experiments.train --config=experiments/configs/cpu_full.py --workdir=runs/s1 \
@@ -16,13 +16,13 @@ from pathlib import Path
 
 from absl import app, flags
 
-from experiments import cli, distributed
-from mvkp_jax import pipeline, runtime
+from mvkp_jax import cli, distributed, pipeline, runtime
 from mvkp_jax import workdir as wd
 from mvkp_jax.train import sharding
 
-_CONFIG = cli.define_config_file("config", "experiments/configs/default.py",
-                                 "Experiment config file.", lock_config=True)
+_CONFIG = cli.define_config_file("config", "default",
+                                 "Experiment config: a file, or a shipped config's name "
+                                 "(mvkp_jax.configs.NAMES).", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for data, checkpoints and reports.",
                                required=True)
 _EVALUATE = flags.DEFINE_bool("evaluate", True, "Evaluate on the test split after training.")

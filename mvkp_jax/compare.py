@@ -1,4 +1,4 @@
-"""One self-contained HTML page comparing finished runs (``python -m experiments.report``).
+"""One self-contained HTML page comparing finished runs (``python -m experiments.analyze html``).
 
 From each workdir it reads ``config.json`` (the resolved config), ``metrics.jsonl`` (training
 and validation curves), ``report/report.json`` (the final tables with 95% bootstrap
@@ -354,7 +354,7 @@ def build_page(runs: Sequence[Run]) -> str:
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>{_CSS}</style></head><body>
 <h1>{html.escape(title)}</h1>
-<p>Generated {now} by <code>python -m experiments.report</code>.</p><ul>{listing}</ul>
+<p>Generated {now} by <code>python -m experiments.analyze html</code>.</p><ul>{listing}</ul>
 <h2 id="results">Final results</h2>{results_section(runs)}{acc_html}{plateau_section(runs)}
 <h2 id="config">Configs</h2>{config_section(runs)}
 <h2 id="curves">Metric curves</h2>{curves_html}

@@ -1,4 +1,4 @@
-"""The field names an experiment config may have (``experiments/configs/default.py``) and
+"""The field names an experiment config may have (``mvkp_jax.configs.default``) and
 the flattened, JSON view of a config that the checks compare."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from typing import Any, Mapping
 
 import ml_collections
 
+from mvkp_jax.config_constants import SCHEDULE_KWARGS, WARP_DEFAULTS
+from mvkp_jax.configs import default
 from mvkp_jax.errors import ConfigError
-from mvkp_jax.train.optim import SCHEDULE_KWARGS
-from mvkp_jax.train.warp import WARP_DEFAULTS
 
 # Sub-dicts whose keys are free-form keyword arguments (of a loss or schedule).
 OPEN_SECTIONS = ("descriptor.loss_kwargs", "descriptor.schedule_kwargs",
@@ -110,11 +110,6 @@ def check_complete(stored: Mapping[str, Any], schema: Mapping[str, Any], *,
                           "damaged; put the field(s) back or use a new workdir")
 
 
-def default_schema() -> ml_collections.ConfigDict | None:
-    """Every config field the code reads (``experiments/configs/default.py``), or None when
-    the experiments package is not importable (then field names go unchecked)."""
-    try:
-        from experiments.configs import default
-    except ImportError:
-        return None
+def default_schema() -> ml_collections.ConfigDict:
+    """Every config field the code reads (``mvkp_jax.configs.default``)."""
     return default.get_config()

@@ -167,25 +167,30 @@ class _WorkdirSplits:
 
 def evaluate_workdir(workdir: str | Path, *, split: str = "test",
                      data: sources.ExperimentData | None = None,
-                     test_time_flip: bool | None = None) -> dict[str, Any]:
+                     test_time_flip: bool | None = None, out: str | Path | None = None,
+                     config: ml_collections.ConfigDict | None = None) -> dict[str, Any]:
     """Score a trained workdir (method or baseline) on ``split``; writes and returns the
     report. The confidence is first calibrated on the val split (``calibration.json``).
 
     ``data``: the experiment's prepared data (the training run passes it); otherwise only
     the splits scored are read from the workdir's data. ``test_time_flip``: predict from each
     image and its mirror (``mvkp_jax.test_time_flip``); None: the workdir config's.
+    ``out``: write the report, predictions and calibration there instead of into the
+    workdir (whose model is read where it is); ``config``: the data to score (e.g. another
+    set's ``data.root``) instead of the workdir config's.
     """
     workdir = Path(workdir).resolve()
-    config = wd.load_config(workdir)
+    config = wd.load_config(workdir) if config is None else config
+    target = workdir if out is None else Path(out).resolve()
     if data is None and not sources.splits_ready(config, workdir):
         data = sources.prepare_data(config, workdir)  # data deleted or never made: make it
     splits = data if data is not None else _WorkdirSplits(config, workdir)
     arrays = splits.split_arrays(split)
     images, true = arrays["image"], arrays["angles"]
-    out_dir = wd.report_dir(workdir)
+    out_dir = wd.report_dir(target)
     out_dir.mkdir(parents=True, exist_ok=True)
     estimator = PoseEstimator.from_checkpoint(workdir, test_time_flip=test_time_flip)
-    fit = fit_calibration(estimator, splits.split_arrays("val"), workdir)
+    fit = fit_calibration(estimator, splits.split_arrays("val"), target)
     predictions, metrics = scoring.evaluate(estimator_predict_fn(estimator), arrays,
                                             intervals=True)
 
@@ -193,7 +198,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
         return sources.azimuth_symmetry_orders(config, workdir, instances)
 
     symmetry_aware = symmetry_scores(predictions, arrays, symmetry_orders)
-    wd.save_predictions(workdir, split, **predictions)
+    wd.save_predictions(target, split, **predictions)
     pred, errors = predictions["predicted"], predictions["error_deg"]
     legacy = viewpoint_metrics(pose_errors_deg(pred, true, legacy_sqrt2=True))
     confidence = confidence_report(predictions["confidence"], predictions["raw_confidence"],
@@ -215,7 +220,7 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
         "legacy_sqrt2": {config.category: legacy},
         "mean_confidence": float(np.mean(predictions["confidence"])),
         "confidence": confidence,
-        "plots": [str(p.relative_to(workdir)) for p in plot_paths],
+        "plots": [str(p.relative_to(target)) for p in plot_paths],
     }
     if symmetry_aware is not None:
         result["symmetry_aware"] = symmetry_aware
@@ -232,8 +237,8 @@ def evaluate_workdir(workdir: str | Path, *, split: str = "test",
         if shifted:
             result["shifted_splits"] = shifted
             markdown += lines
-    markdown += _error_modes(workdir, split, predictions, result)
-    return report.write(workdir, result, markdown)
+    markdown += _error_modes(target, split, predictions, result)
+    return report.write(target, result, markdown)
 
 
 def _error_modes(workdir: Path, split: str, predictions: dict[str, np.ndarray],

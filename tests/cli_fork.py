@@ -87,7 +87,7 @@ def _serve() -> None:
     sys.path[0] = str(REPO)  # as ``python -m`` from the repository root (not tests/)
     from absl import app, flags  # noqa: F401
 
-    import experiments.cli  # noqa: F401  (every tool's, with its --verbose)
+    import mvkp_jax.cli  # noqa: F401  (every tool's, with its --verbose)
 
     defined = set(flags.FLAGS)
     for name in PRELOAD:

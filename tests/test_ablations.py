@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import ablation_plan as ablations
+from mvkp_jax.sweeps import ablation as ablations
 from experiments.configs import quick
 from mvkp_jax.metrics import viewpoint_metrics
 
@@ -177,8 +177,9 @@ def fake(config, workdir):  # errors depend on seed and m; stage 1 must be copie
     return {"per_class": {config.category: viewpoint_metrics(err)}}
 
 pipeline.train_and_evaluate = fake
-from experiments import ablations, cli
-cli.run(ablations.main)
+from experiments import sweep
+from mvkp_jax import cli
+cli.run(sweep.main)
 """
 
 
@@ -187,7 +188,7 @@ def test_multi_seed_runner_shares_stage_1_and_writes_the_seeded_table(tmp_path):
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-c", _FAKE_RUNNER, "--ablation=views", "--views=1,2",
+    cmd = [sys.executable, "-c", _FAKE_RUNNER, "--plan=views", "--views=1,2",
            "--seeds=0,1,2", "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -229,8 +230,9 @@ def fake(config, workdir):  # a finished run: config, predictions, report; count
     return report
 
 pipeline.train_and_evaluate = fake
-from experiments import ablations, cli
-cli.run(ablations.main)
+from experiments import sweep
+from mvkp_jax import cli
+cli.run(sweep.main)
 """
 
 
@@ -238,7 +240,7 @@ def test_rerun_reads_back_finished_runs_and_trains_only_the_new_ones(tmp_path):
     import subprocess
 
     def run(*extra):
-        cmd = [sys.executable, "-c", _COUNTING_RUNNER, "--ablation=views", "--seeds=0,1",
+        cmd = [sys.executable, "-c", _COUNTING_RUNNER, "--plan=views", "--seeds=0,1",
                "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}", *extra]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
@@ -263,7 +265,7 @@ def test_rerun_reads_back_finished_runs_and_trains_only_the_new_ones(tmp_path):
 def test_labels_beyond_the_training_images_fail_before_training(tmp_path):
     import subprocess
 
-    cmd = [sys.executable, "-m", "experiments.ablations", "--ablation=labels",
+    cmd = [sys.executable, "-m", "experiments.sweep", "--plan=labels",
            "--labels=4,100000", "--config=experiments/configs/smoke.py",
            f"--workdir={tmp_path}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300,

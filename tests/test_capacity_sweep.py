@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import sweep_plan
+from mvkp_jax.sweeps import capacity as sweep_plan
 from mvkp_jax.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +63,7 @@ def test_steady_rate_skips_the_compiling_window_and_other_stages(tmp_path):
 # Over 30 s on 2 cores: the command end to end, in one process: two rate probes of 30 steps
 # (the least it accepts) and three stage-1 trainings, each evaluated.
 def test_sweep_command_writes_budget_and_table(tmp_path):
-    cmd = [sys.executable, "-m", "experiments.capacity_sweep",
+    cmd = [sys.executable, "-m", "experiments.sweep", "--plan=capacity",
            "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}",
            "--probe_steps=30", "--variant=base", "--variant=no_stn:model.encoder.use_conv_stn=False",
            "--variant=base_x2:@time=2"]
@@ -86,7 +86,7 @@ def test_sweep_command_writes_budget_and_table(tmp_path):
 
 
 def test_summary_of_unpaired_variants_has_no_paired_differences(tmp_path):
-    from experiments import compare_plan
+    from mvkp_jax.sweeps import descriptor_table as compare_plan
 
     def result(v):
         cell = {"value": v, "low": v - 0.01, "high": v + 0.01}

@@ -1,5 +1,5 @@
 """The CLIs under a careless or hostile user: a table of bad inputs to ``experiments.train``,
-``evaluate``, ``make_data`` and ``ablations``. For each case: exit status 2, a one-line
+``evaluate``, ``make_data`` and ``sweep``. For each case: exit status 2, a one-line
 ``<program>: error: ...`` message naming the culprit, no traceback, and every file that
 existed before the run byte-identical afterwards.
 
@@ -175,7 +175,7 @@ CASES = [
     ("evaluate-missing", "evaluate", ["--workdir={d}/nothing"], "nothing", None, True),
     ("evaluate-user-folder", "evaluate", ["--workdir={d}/photos"], "config.json", _photos,
      True),
-    ("evaluate-bad-split", "evaluate", ["--workdir={d}/stored", "--split=training"], "split",
+    ("evaluate-bad-split", "evaluate", ["--workdir={d}/stored", "--splits=training"], "split",
      _copy("stored"), True),
     ("evaluate-unknown-key", "evaluate", ["--workdir={d}/stored"], "pose.stepz",
      _unknown_key, True),
@@ -217,13 +217,12 @@ CASES = [
      "drop the test_ood split", None, True),
     ("make_data-zero-test-views", "make_data", ["--out={d}/o", "--test_views_per_instance=0"],
      "test_views_per_instance", None, True),
-    ("ablations-bad-ablation", "ablations", ["--ablation=colour"], "ablation", None, True),
-    ("ablations-bad-views", "ablations", ["--views=1,x", "--workdir={d}/a"], "views", None,
-     True),
-    ("ablations-unknown-field", "ablations", ["--config.model.bogus=1"], "config.model.bogus",
+    ("sweep-bad-plan", "sweep", ["--plan=colour"], "plan", None, True),
+    ("sweep-bad-views", "sweep", ["--views=1,x", "--workdir={d}/a"], "views", None, True),
+    ("sweep-unknown-field", "sweep", ["--config.model.bogus=1"], "config.model.bogus",
      None, True),
-    ("ablations-workdir-under-file", "ablations", [SMOKE, "--workdir={d}/notes.txt",
-                                                   "--views=1"], "not writable", _notes, True),
+    ("sweep-workdir-under-file", "sweep", [SMOKE, "--workdir={d}/notes.txt", "--views=1"],
+     "not writable", _notes, True),
 ]
 
 
@@ -263,7 +262,7 @@ def results(templates, tmp_path_factory, request):
 
 def test_the_table_is_about_thirty_cases():
     assert len(CASES) >= 30 and len({c[0] for c in CASES}) == len(CASES)
-    assert {c[1] for c in CASES} == {"train", "evaluate", "make_data", "ablations"}
+    assert {c[1] for c in CASES} == {"train", "evaluate", "make_data", "sweep"}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])

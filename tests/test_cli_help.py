@@ -12,9 +12,8 @@ import cli_fork
 from mvkp_jax import runtime
 
 REPO = Path(__file__).resolve().parents[1]
-MODULES = ["train", "evaluate", "predict", "ablations", "demo", "make_data", "report",
-           "compare_losses", "capacity_sweep", "flip_gain", "symmetry_gap", "rescore",
-           "seeded_compare", "seeded_score", "fit_gap"]
+MODULES = ["train", "evaluate", "predict", "make_data", "demo", "sweep", "analyze",
+           "from_mesh"]
 
 
 def _docstring_lines(source: str) -> list[str]:
@@ -49,7 +48,7 @@ def test_help_shows_the_docstring_and_every_flag(helps, module):
         assert helps[name].strip(), f"--{name} of {module} has no help text"
 
 
-@pytest.mark.parametrize("module", ["make_data", "train", "evaluate", "ablations"])
+@pytest.mark.parametrize("module", ["make_data", "train", "evaluate", "sweep"])
 def test_forked_helpfull_is_what_python_m_gives(module):
     """``cli_fork``'s warm interpreter defines no flag of its own and hides no import-time
     output: ``--helpfull`` (every defined flag of every module) prints the same stdout and

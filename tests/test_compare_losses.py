@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import compare_plan
+from mvkp_jax.sweeps import descriptor_table as compare_plan
 from mvkp_jax import losses
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,7 +28,7 @@ def test_every_builtin_loss_binds_its_config_section(name):
 
 
 def test_compare_writes_its_table_with_an_import_path_loss(tmp_path):
-    cmd = [sys.executable, "-m", "experiments.compare_losses",
+    cmd = [sys.executable, "-m", "experiments.sweep", "--plan=losses",
            "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}",
            "--losses=infonce,tests.research.my_losses:nearest_far_hinge"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1200, check=False)
@@ -82,7 +82,7 @@ def test_compare_writes_its_table_with_an_import_path_loss(tmp_path):
 
 
 def test_bad_import_path_fails_before_training(tmp_path):
-    cmd = [sys.executable, "-m", "experiments.compare_losses",
+    cmd = [sys.executable, "-m", "experiments.sweep", "--plan=losses",
            "--config=experiments/configs/smoke.py", f"--workdir={tmp_path}",
            "--losses=contrastive,tests.research.my_losses:no_such_loss"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)

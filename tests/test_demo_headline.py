@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from experiments.demo_headline import headline
+from mvkp_jax.analysis.headline import headline
 
 
 def test_headline_prints_result_chance_and_stage1_quality():

@@ -213,7 +213,7 @@ def test_evaluate_descriptors_resamples_the_objects_a_split_records():
 
 
 def test_paired_pck_difference_of_stage_1_variants_resamples_shared_objects():
-    from experiments.compare_plan import paired_ratio_difference
+    from mvkp_jax.sweeps.descriptor_table import paired_ratio_difference
     rng = np.random.default_rng(4)
     a = {"hits": rng.integers(0, 6, 25), "count": np.full(25, 8)}
     b = {"hits": rng.integers(0, 6, 25), "count": np.full(25, 8)}

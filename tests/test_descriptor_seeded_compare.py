@@ -1,6 +1,6 @@
 """Seeded stage-1 comparisons: pooled rates over seeds (bootstrap.seeded_rate_*) and the
-descriptor-report plan and CLI (experiments.descriptor_seeded_plan, seeded_compare
---stage=descriptor)."""
+descriptor-report plan and CLI (mvkp_jax.analysis.descriptor_seeded, experiments.analyze
+seeds --stage=descriptor)."""
 
 import json
 import subprocess
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import descriptor_seeded_plan
+from mvkp_jax.analysis import descriptor_seeded as descriptor_seeded_plan
 from experiments.configs import smoke
 from mvkp_jax import atomic, bootstrap
 from mvkp_jax import workdir as wd
@@ -131,7 +131,7 @@ def test_the_plan_refuses_other_images_and_missing_reports(stage1_runs, tmp_path
 def test_cli_stage_descriptor_writes_the_table(stage1_runs, tmp_path):
     reference, variant, *_ = stage1_runs
     out = tmp_path / "cmp.md"
-    cmd = [sys.executable, "-m", "experiments.seeded_compare", "--stage=descriptor",
+    cmd = [sys.executable, "-m", "experiments.analyze", "seeds", "--stage=descriptor",
            f"--reference={','.join(reference)}", f"--variant={','.join(variant)}",
            f"--output={out}"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)

@@ -1,4 +1,4 @@
-"""A model's fit to its own training images beside held-out ones (experiments.fit_gap)."""
+"""A model's fit to its own training images beside held-out ones (experiments.analyze fit)."""
 
 import subprocess
 import sys
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import fit_gap_plan
+from mvkp_jax.analysis import fit_gap as fit_gap_plan
 from mvkp_jax import bootstrap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,7 +99,7 @@ def test_score_splits_refuses_empty_input():
     (["--workdirs=/nonexistent/run"], "is not a directory"),
 ])
 def test_cli_refuses_bad_flags_in_one_line(tmp_path, args, message):
-    cmd = [sys.executable, "-m", "experiments.fit_gap", f"--workdirs={tmp_path}",
+    cmd = [sys.executable, "-m", "experiments.analyze", "fit", f"--workdirs={tmp_path}",
            f"--output={tmp_path / 'f.md'}", *args]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and message in run.stderr, run.stderr[-2000:]

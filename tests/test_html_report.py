@@ -1,4 +1,4 @@
-"""experiments.report: one self-contained HTML page comparing runs, checked in real Chromium.
+"""experiments.analyze html: one self-contained HTML page comparing runs, checked in real Chromium.
 
 The workdirs are fakes (config.json, metrics.jsonl, report/report.json, PNGs): no training.
 The browser test needs Debian's ``chromium``; it skips without it, except under CI=true,
@@ -105,7 +105,7 @@ def test_bad_workdirs_are_refused(workdirs, tmp_path):
 
 def test_cli_writes_the_page_and_refuses_an_existing_one(workdirs, tmp_path):
     out = tmp_path / "cli.html"
-    cmd = [sys.executable, "-m", "experiments.report",
+    cmd = [sys.executable, "-m", "experiments.analyze", "html",
            "--workdirs=" + ",".join(map(str, workdirs)), f"--output={out}"]
     first = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300,
                            check=False)

@@ -74,7 +74,7 @@ def test_report_files_and_metrics(trained):
 
 def test_report_scores_up_to_the_models_symmetry(trained):
     config, workdir, report = trained
-    from experiments.symmetry_plan import rescore_workdir
+    from mvkp_jax.analysis.symmetry import rescore_workdir
     from mvkp_jax.data.sources import load_split, synthetic_root
     from mvkp_jax.shapes import symmetry
 
@@ -101,7 +101,7 @@ def test_report_scores_up_to_the_models_symmetry(trained):
 def test_fit_gap_scores_as_the_report_and_writes_nothing(trained):
     """``fit_gap`` over a whole split gives the report's own scores of it, and leaves the
     workdir as it was."""
-    from experiments import fit_gap_plan
+    from mvkp_jax.analysis import fit_gap as fit_gap_plan
 
     config, workdir, report = trained
     before = {p: p.stat().st_mtime_ns for p in workdir.rglob("*") if p.is_file()}

@@ -1,5 +1,5 @@
-"""experiments.rescore: a trained model scored on another synthetic set's test splits, and
-the ``data.views_per_instance`` option that such sets differ by."""
+"""experiments.evaluate --data_root: a trained model scored on another synthetic set's test
+splits, and the ``data.views_per_instance`` option that such sets differ by."""
 
 import json
 import os
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import rescore_plan as rescore
+from mvkp_jax.analysis import rescore
 from experiments.configs import smoke
 from mvkp_jax import workdir as wd
 from mvkp_jax.data import sources
@@ -72,8 +72,10 @@ def test_test_views_per_instance_gives_each_scored_image_its_own_object(tmp_path
 def test_rescore_scores_the_trained_model_on_the_other_sets_images(runs, tmp_path):
     trained = runs["trained"]
     before = {p: p.stat().st_mtime_ns for p in trained.rglob("*") if p.is_file()}
-    out = rescore.make_rescore_workdir(trained, runs["other"], tmp_path / "rescored")
-    evaluate_workdir(out)
+    config = rescore.other_set_config(trained, runs["other"])
+    out = rescore.new_output(tmp_path / "rescored", trained, config)
+    evaluate_workdir(trained, out=out, config=wd.load_config(out))
+    assert not wd.checkpoints_dir(out).exists()  # the model was read where it is
     assert {p: p.stat().st_mtime_ns for p in trained.rglob("*") if p.is_file()} == before
     assert json.loads((out / rescore.PROVENANCE).read_text())["workdir"] == str(
         trained.resolve())
@@ -96,26 +98,26 @@ def test_rescore_refuses_what_it_cannot_score_honestly(runs, tmp_path):
     trained = runs["trained"]
     own = sources.synthetic_root(smoke.get_config(), trained)
     with pytest.raises(FileExistsError, match="exists"):
-        rescore.make_rescore_workdir(trained, runs["other"], tmp_path)
+        rescore.new_output(tmp_path, trained, rescore.other_set_config(trained, runs["other"]))
     with pytest.raises(ConfigError, match="not a complete synthetic set"):
-        rescore.make_rescore_workdir(trained, tmp_path, tmp_path / "a")
+        rescore.other_set_config(trained, tmp_path)
     same_seed = tmp_path / "same_seed"  # the training set's seed: instances may be shared
     shutil.copytree(own, same_seed)
     meta = json.loads((own / "meta.json").read_text())
     with pytest.raises(ConfigError, match="training set's seed"):
-        rescore.make_rescore_workdir(trained, same_seed, tmp_path / "b")
+        rescore.other_set_config(trained, same_seed)
     (same_seed / "meta.json").write_text(json.dumps({**meta, "seed": 3, "image_size": 64}))
     with pytest.raises(ConfigError, match="64px"):
-        rescore.make_rescore_workdir(trained, same_seed, tmp_path / "c")
+        rescore.other_set_config(trained, same_seed)
     assert not any(p.name.startswith((".a", ".b", ".c")) for p in tmp_path.iterdir())
 
 
 def test_the_cli_refuses_an_existing_out_in_one_line(runs, tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments.rescore", f"--workdir={runs['trained']}",
+        [sys.executable, "-m", "experiments.evaluate", f"--workdir={runs['trained']}",
          f"--data_root={runs['other']}", f"--out={tmp_path}"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
         text=True, timeout=300, check=False)
     assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip().endswith("rescore writes a new workdir")
+    assert proc.stderr.strip().endswith("evaluate writes a new folder")
     assert len(proc.stderr.strip().splitlines()) == 1

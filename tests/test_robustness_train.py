@@ -20,7 +20,7 @@ import pytest
 from absl import logging
 from flax import nnx
 
-from experiments import cli
+from mvkp_jax import cli
 from experiments.configs import smoke
 from mvkp_jax import atomic, pipeline
 from mvkp_jax import workdir as wd
@@ -316,7 +316,7 @@ def test_disk_full_errors_name_the_file(tmp_path, monkeypatch):
     ("pose.feature_cache_dtype", "float8", r"pose.feature_cache_dtype must be one of "
                                            r"\('float16', 'bfloat16', 'float32'\)"),
     ("model.correspondence.variant", "soft", r"variant must be one of \('softmax', 'authors'"),
-    ("data.source", "pascal", r"data.source must be one of \('synthetic', 'keypoint5'"),
+    ("data.source", "pascal", r"data.source must be one of \('synthetic', 'folder', 'keypoint5'"),
     ("category", "chiar", r"category: unknown category 'chiar'; valid: chair, sofa, bed, table"),
     ("data.regime", "X", r"data.regime must be one of \('N', 'D'\)"),
     ("method", "basline", r"method must be one of \('method', 'baseline'\)"),

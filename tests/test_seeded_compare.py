@@ -1,5 +1,5 @@
-"""Two settings over several seeds on every shared test split (experiments.seeded_compare),
-and one setting's seeds pooled (experiments.seeded_score)."""
+"""Two settings over several seeds on every shared test split, and one setting's seeds
+pooled (experiments.analyze seeds)."""
 
 import json
 import subprocess
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import seeded_plan
+from mvkp_jax.analysis import seeded as seeded_plan
 from experiments.configs import smoke
 from mvkp_jax import bootstrap
 from mvkp_jax import workdir as wd
@@ -72,7 +72,7 @@ def test_runs_on_other_images_or_unpaired_seeds_are_refused(runs, tmp_path):
 def test_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
     reference, variant, *_ = runs
     out = tmp_path / "cmp.md"
-    cmd = [sys.executable, "-m", "experiments.seeded_compare",
+    cmd = [sys.executable, "-m", "experiments.analyze", "seeds",
            f"--reference={','.join(reference)}", f"--variant={','.join(variant)}",
            f"--output={out}"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -89,7 +89,7 @@ def test_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
 def test_by_style_is_the_seeded_difference_on_each_style(monkeypatch):
     """``compare_by_style`` on hand-built per-image errors equals ``seeded_difference`` on
     each style's images, plain and up to symmetry, with the objects as groups."""
-    from experiments import symmetry_plan
+    from mvkp_jax.analysis import symmetry as symmetry_plan
 
     rng = np.random.default_rng(3)
     n = 48
@@ -168,7 +168,7 @@ def test_score_refuses_runs_on_other_images(runs, tmp_path):
 def test_score_by_style_is_the_seeded_interval_and_ratio_on_each_style(monkeypatch):
     """Per style: ``seeded_interval`` on the style's images and, with an in-family split,
     the per-seed ratio of hit rates computed by hand; the whole in-family split's ratio is 1."""
-    from experiments import symmetry_plan
+    from mvkp_jax.analysis import symmetry as symmetry_plan
 
     rng = np.random.default_rng(5)
     n, nb = 40, 32
@@ -208,7 +208,7 @@ def test_score_by_style_is_the_seeded_interval_and_ratio_on_each_style(monkeypat
 def test_seeded_score_cli_writes_the_table_and_refuses_to_overwrite(runs, tmp_path):
     _, variant, *_ = runs
     out = tmp_path / "seeds.md"
-    cmd = [sys.executable, "-m", "experiments.seeded_score", f"--workdirs={','.join(variant)}",
+    cmd = [sys.executable, "-m", "experiments.analyze", "seeds", f"--workdirs={','.join(variant)}",
            f"--output={out}"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]

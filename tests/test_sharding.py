@@ -15,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import distributed
+from mvkp_jax import distributed
 from mvkp_jax.train import sharding
 from mvkp_jax.train.checkpoint import Checkpointer
 from mvkp_jax.train.state import make_train_step

@@ -1,9 +1,9 @@
-"""Paired comparisons of two workdirs' saved errors (``experiments.symmetry_plan``)."""
+"""Paired comparisons of two workdirs' saved errors (``mvkp_jax.analysis.symmetry``)."""
 
 import numpy as np
 import pytest
 
-from experiments.symmetry_plan import SplitErrors, format_paired_table, paired_differences
+from mvkp_jax.analysis.symmetry import SplitErrors, format_paired_table, paired_differences
 
 
 def _split(plain, symmetric, seed):

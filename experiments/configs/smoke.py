@@ -1,10 +1,4 @@
-"""Seconds: the default config shrunk (``default.shrink``; any config shrinks the same way
-with ``--config=<file>.py:smoke``), named "smoke" (tests and CI)."""
+"""The ``smoke`` config (``mvkp_jax.configs.smoke``), by path for ``--config=``."""
 
-from experiments.configs import default
-
-
-def get_config(arg=None):
-    c = default.get_config("smoke")
-    c.name = "smoke"
-    return c
+from mvkp_jax.configs.smoke import *  # noqa: F401,F403
+from mvkp_jax.configs.smoke import get_config  # noqa: F401

@@ -19,6 +19,7 @@ from typing import Any, Callable, Mapping
 import optax
 
 from mvkp_jax import registry
+from mvkp_jax.config_constants import SCHEDULE_KWARGS  # noqa: F401 - re-exported
 from mvkp_jax.errors import ConfigError
 
 OPTIMIZERS: dict[str, Callable[..., optax.GradientTransformation]] = {
@@ -32,10 +33,6 @@ OPTIMIZERS: dict[str, Callable[..., optax.GradientTransformation]] = {
 }
 
 
-# The keyword arguments of the built-in schedules, at their no-op values: "cosine" reads
-# warmup (steps of a linear ramp from 0), "step" reads every and factor; each ignores the rest.
-# The default config holds all of them, since a command line can set only existing fields.
-SCHEDULE_KWARGS = {"warmup": 0, "every": 0, "factor": 0.1}
 
 
 def _step_schedule(lr: float, steps: int, *, every: int = 0, factor: float = 0.1, **_):

@@ -6,7 +6,7 @@ step (``state.make_train_step``) with those shardings, so XLA inserts the gradie
 (and the global BatchNorm statistics) itself. Results equal a single-device run of the same
 global batch up to float summation order.
 
-Multi-host: call ``initialize_distributed`` first (``experiments.distributed`` does, from
+Multi-host: call ``initialize_distributed`` first (``mvkp_jax.distributed`` does, from
 its flags); every process then builds the same mesh,
 feeds ITS rows of the global batch to ``shard_batch``, and calls the step and the checkpointer
 (Orbax coordinates a multi-host save); only process 0 writes metrics (``make_writer``).

@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy import ndimage
 
-# ``descriptor.warp`` in the configs (prob 0: off, as in every run before it).
-WARP_DEFAULTS = {"prob": 0.0, "scale": 0.2, "shear": 0.15, "elastic": 0.05}
+from mvkp_jax.config_constants import WARP_DEFAULTS  # noqa: F401 - re-exported
+
 NUM_WAVES = 3       # sinusoids in d: enough to bend two parts differently, few enough to stay smooth
 FIXED_POINT_ITERATIONS = 24
 MAX_CONTRACTION = 0.75  # 0.75 ** 24 < 1e-3: the inverse is exact to well under a pixel

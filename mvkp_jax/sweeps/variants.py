@@ -1,34 +1,14 @@
-"""How ``experiments.capacity_sweep`` names its variants and gives each the same wall time; no
-flags, so importable anywhere.
-
-A variant is ``name:key=value,key=value`` (config overrides, values parsed as Python literals
-where they parse) plus an optional ``@time=k`` that gives it k times the base's wall time (a
-budget curve of the base, e.g. ``base_x3:@time=3``).
-"""
+"""A sweep's variants on the command line: ``name:key=value,key=value`` (config overrides,
+values parsed as Python literals where they parse) plus, for the equal-time sweep, an
+optional ``@time=k`` that gives it k times the base's wall time (``sweeps.capacity``)."""
 
 from __future__ import annotations
 
 import ast
 import dataclasses
-import math
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from mvkp_jax.errors import UserError
-from mvkp_jax.train.writer import read_metrics
-
-# The issue's capacity levers at the base's wall time (the CPU presets' encoder: width 0.25,
-# d = 64, the conv STN on), and the base trained three times as long.
-DEFAULT_VARIANTS = (
-    "base",
-    "width_0.5:model.encoder.width=0.5",
-    "width_1.0:model.encoder.width=1.0",
-    "dim_128:model.encoder.descriptor_dim=128",
-    "no_stn:model.encoder.use_conv_stn=False",
-    "base_x3:@time=3",
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,22 +59,3 @@ def parse_variants(specs: list[str]) -> list[Variant]:
     if not variants:
         raise UserError("give at least one variant")
     return variants
-
-
-def steady_rate(workdir: Path, stage: str = "descriptor", skip: int = 1) -> float:
-    """Median ``steps_per_s`` of a stage's logged windows in ``workdir``'s metrics, the first
-    ``skip`` (compilation) left out. Raises UserError when too few windows were logged."""
-    rates = [r["steps_per_s"] for r in read_metrics(workdir, stage) if "steps_per_s" in r]
-    if len(rates) <= skip:
-        raise UserError(f"{workdir}: {len(rates)} logged windows of stage {stage!r}; "
-                        f"need more than {skip} to measure steps/s (probe longer)")
-    return float(np.median(rates[skip:]))
-
-
-def equal_time_steps(base_steps: int, base_rate: float, rate: float,
-                     time_factor: float = 1.0) -> int:
-    """Steps a variant training at ``rate`` steps/s runs in ``time_factor`` times the wall
-    time of ``base_steps`` steps at ``base_rate``."""
-    if not (base_rate > 0 and rate > 0 and math.isfinite(base_rate) and math.isfinite(rate)):
-        raise ValueError(f"rates must be positive and finite; got {base_rate}, {rate}")
-    return max(1, round(base_steps * time_factor * rate / base_rate))

@@ -1,5 +1,5 @@
 """Two stage-1 settings, each trained with several seeds, compared on every test split their
-descriptor reports scored (``experiments.seeded_compare --stage=descriptor``). Flag-free, so
+descriptor reports scored (``experiments.analyze seeds --stage=descriptor``). Flag-free, so
 tests import it.
 
 Run s of the variant is paired with run s of the reference (the same seed: the same batches,
@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from experiments import symmetry_plan
+from mvkp_jax.analysis import symmetry
 from mvkp_jax import bootstrap
 from mvkp_jax.data import sources, synthetic_format
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
@@ -103,7 +103,7 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
                  variant: Sequence[str]) -> str:
     """Markdown: per split and statistic, both settings' means, the paired difference and,
     on shifted splits, the ratio to in-family of each and its difference."""
-    cell = symmetry_plan.difference_cell
+    cell = symmetry.difference_cell
     lines = [f"Reference: {', '.join(Path(w).name for w in reference)}; variant: "
              f"{', '.join(Path(w).name for w in variant)} (run s of each paired, "
              f"{len(reference)} seeds). Stage-1 descriptor reports; means over seeds, 95% "
@@ -117,7 +117,7 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
             ratio = r.get("ratio", {}).get(stat)
             ratios = "" if ratio is None else f"{ratio['b']:.3f} / {ratio['a']:.3f}"
             lines.append(f"| {split} | {r['n']}{objects} | {stat} | {d['b']:.3f} | "
-                         f"{d['a']:.3f} | {cell(d)} | {symmetry_plan.per_seed_cell(d)} | "
+                         f"{d['a']:.3f} | {cell(d)} | {symmetry.per_seed_cell(d)} | "
                          f"{ratios} | {'' if ratio is None else cell(ratio)} |")
     return "\n".join(lines) + "\n"
 
@@ -173,7 +173,7 @@ def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``, a row per split, style and statistic."""
-    cell, ratio_cell = symmetry_plan.difference_cell, symmetry_plan.value_cell
+    cell, ratio_cell = symmetry.difference_cell, symmetry.value_cell
     lines = ["| split | style | n (objects) | statistic | reference | variant | variant minus "
              "reference | per seed | ratio to all in-family, reference | variant |",
              "|---|---|---:|---|---:|---:|---:|---:|---:|---:|"]
@@ -183,6 +183,6 @@ def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
                 d, ratio = r[stat], r[f"{stat}_ratio"]
                 lines.append(f"| {split} | {style} | {r['n']} ({r['n_objects']}) | {stat} | "
                              f"{d['b']:.3f} | {d['a']:.3f} | {cell(d)} | "
-                             f"{symmetry_plan.per_seed_cell(d)} | "
+                             f"{symmetry.per_seed_cell(d)} | "
                              f"{ratio_cell(ratio['reference'])} | {ratio_cell(ratio['variant'])} |")
     return "\n".join(lines) + "\n"

@@ -1,5 +1,5 @@
-"""How ``experiments.compare_losses`` names, compares and tabulates its variants; no flags, so
-importable anywhere (beside other entry points in one process)."""
+"""How the stage-1 sweeps (``experiments.sweep --plan=losses|capacity``) name, compare and
+tabulate their variants; no flags, so importable anywhere."""
 
 from __future__ import annotations
 

@@ -1,49 +1,61 @@
-r"""Stage-1 capacity at equal wall time: each variant (encoder width, descriptor dimension, the
-conv STN, ...) trains the descriptor network for the wall time the base variant's
-``descriptor.steps`` take, on the same data and seed, and all are scored on the same
-held-out images.
+"""Stage-1 capacity at equal wall time (``experiments.sweep --plan=capacity``): each variant
+(encoder width, descriptor dimension, the conv STN, ...) trains the descriptor network for
+the wall time the base variant's ``descriptor.steps`` take, on the same data and seed, and
+all are scored on the same held-out images.
 
-  python -m experiments.capacity_sweep --config=experiments/configs/quick.py \
-      --workdir=runs/capacity                       # the default variants (sweep_plan)
-  python -m experiments.capacity_sweep --variant=base \
-      --variant=wide:model.encoder.width=0.5 --variant=base_x3:@time=3
-
-Each variant is first probed for ``--probe_steps`` steps (its own folder under
-``<workdir>/probe/``) to measure its steady steps/s; its step count is then the base's steps
-times the ratio of the rates (``sweep_plan.equal_time_steps``). Probing every variant in one
-run on the same machine keeps the ratios fair; the rates are written to ``rates.json`` and
-reused on a rerun, which resumes unfinished variants. Writes ``table.md``, ``results.json``
-and ``compare.png`` as ``experiments.compare_losses`` does, with each variant's steps,
-steps/s and parameter count in ``budget.md``. Variants that override the data (another
-``data.root`` or ``data.image_size``, e.g. a resolution sweep) are scored on other test images,
-so the table then carries no paired differences.
+Each variant is first probed for a few steps (its own folder under ``<root>/probe/``) to
+measure its steady steps/s; its step count is then the base's steps times the ratio of the
+rates (``equal_time_steps``). Probing every variant in one run on the same machine keeps the
+ratios fair; the rates are written to ``rates.json`` and reused on a rerun, which resumes
+unfinished variants. Variants are ``sweeps.variants`` specs, ``@time=k`` giving k times the
+base's wall time (a budget curve of the base, e.g. ``base_x3:@time=3``).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
-from absl import app, flags
+import numpy as np
 
-from experiments import cli
-from experiments.ablation_plan import apply_overrides, shared_data_overrides
-from experiments.compare_plan import summarise
-from experiments.sweep_plan import DEFAULT_VARIANTS, equal_time_steps, parse_variants, steady_rate
-from mvkp_jax import atomic, pipeline, runtime
+from mvkp_jax import atomic, pipeline
 from mvkp_jax import workdir as wd
 from mvkp_jax.errors import UserError
+from mvkp_jax.sweeps.ablation import apply_overrides, shared_data_overrides
+from mvkp_jax.sweeps.descriptor_table import summarise
+from mvkp_jax.sweeps.variants import Variant, parse_variant, parse_variants  # noqa: F401
+from mvkp_jax.train.writer import read_metrics
 
-_CONFIG = cli.define_config_file("config", "experiments/configs/quick.py",
-                                 "Base experiment config.", lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", "runs/capacity", "Root of the runs.")
-_VARIANTS = flags.DEFINE_multi_string(
-    "variant", list(DEFAULT_VARIANTS),
-    "name:key=value,key=value config overrides; '@time=k' gives k times the base's wall "
-    "time. The first variant is the base.")
-_PROBE_STEPS = flags.DEFINE_integer("probe_steps", 60,
-                                    "Steps of each variant's rate probe (logged every 10).")
-flags.adopt_module_key_flags(cli)  # --verbose in --help
+# The issue's capacity levers at the base's wall time (the CPU presets' encoder: width 0.25,
+# d = 64, the conv STN on), and the base trained three times as long.
+DEFAULT_VARIANTS = (
+    "base",
+    "width_0.5:model.encoder.width=0.5",
+    "width_1.0:model.encoder.width=1.0",
+    "dim_128:model.encoder.descriptor_dim=128",
+    "no_stn:model.encoder.use_conv_stn=False",
+    "base_x3:@time=3",
+)
+
+
+def steady_rate(workdir: Path, stage: str = "descriptor", skip: int = 1) -> float:
+    """Median ``steps_per_s`` of a stage's logged windows in ``workdir``'s metrics, the first
+    ``skip`` (compilation) left out. Raises UserError when too few windows were logged."""
+    rates = [r["steps_per_s"] for r in read_metrics(workdir, stage) if "steps_per_s" in r]
+    if len(rates) <= skip:
+        raise UserError(f"{workdir}: {len(rates)} logged windows of stage {stage!r}; "
+                        f"need more than {skip} to measure steps/s (probe longer)")
+    return float(np.median(rates[skip:]))
+
+
+def equal_time_steps(base_steps: int, base_rate: float, rate: float,
+                     time_factor: float = 1.0) -> int:
+    """Steps a variant training at ``rate`` steps/s runs in ``time_factor`` times the wall
+    time of ``base_steps`` steps at ``base_rate``."""
+    if not (base_rate > 0 and rate > 0 and math.isfinite(base_rate) and math.isfinite(rate)):
+        raise ValueError(f"rates must be positive and finite; got {base_rate}, {rate}")
+    return max(1, round(base_steps * time_factor * rate / base_rate))
 
 
 def encoder_parameters(config) -> int:
@@ -66,17 +78,14 @@ def probe_rate(config, probe_dir: Path, steps: int) -> float:
     return steady_rate(probe_dir)
 
 
-def main(argv):
-    if len(argv) > 1:
-        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    base = _CONFIG.value
-    variants = parse_variants(_VARIANTS.value)
-    if _PROBE_STEPS.value < 30:
+def run(base, variants: list[Variant], root: Path, *, probe_steps: int = 60) -> str:
+    """Probe, train and score every variant in ``root/<name>``; writes ``table.md``,
+    ``results.json``, ``compare.png`` (``descriptor_table.summarise``) and each variant's
+    steps, steps/s and parameter count in ``budget.md`` / ``budget.json``. Returns the
+    budget and result tables."""
+    if probe_steps < 30:
         raise UserError(f"--probe_steps must be >= 30 (three logged windows); got "
-                        f"{_PROBE_STEPS.value}")
-    runtime.enable_compilation_cache()
-    runtime.quiet_library_logs()
-    root = Path(_WORKDIR.value).resolve()
+                        f"{probe_steps}")
     shared = shared_data_overrides(base, root)
     configs = {v.name: apply_overrides(base, {**shared, **v.overrides}) for v in variants}
 
@@ -87,8 +96,7 @@ def main(argv):
     for v in variants:
         key = json.dumps(v.overrides, sort_keys=True)
         if key not in rates:
-            rates[key] = probe_rate(configs[v.name], root / "probe" / v.name,
-                                    _PROBE_STEPS.value)
+            rates[key] = probe_rate(configs[v.name], root / "probe" / v.name, probe_steps)
             atomic.write_json(rates_path, rates, indent=2, sort_keys=True)
         rate[v.name] = rates[key]
         print(f"{v.name}: {rate[v.name]:.2f} steps/s", flush=True)
@@ -123,9 +131,4 @@ def main(argv):
                       f"Stage-1 capacity at equal wall time ({base.category}, config "
                       f"{base.name}, the time of {base_steps} base steps, seed "
                       f"{int(base.seed)})", paired=one_data_set)
-    print("\n".join(lines) + "\n\n" + table)
-    print(f"written: {root / 'table.md'}, {root / 'budget.md'}")
-
-
-if __name__ == "__main__":
-    cli.run(main)
+    return "\n".join(lines) + "\n\n" + table

@@ -1,5 +1,5 @@
 """Re-scoring a trained workdir's saved predictions up to each model's symmetry
-(``experiments.symmetry_gap``), per split and per style.
+(``experiments.analyze symmetry``), per split and per style.
 
 Flag-free, so tests and other tools import it without absl's global flags. Reads only the
 report's ``<split>_predictions.npz`` and the synthetic set's annotations and ``meta.json``:

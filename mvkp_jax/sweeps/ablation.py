@@ -1,15 +1,36 @@
-"""What each ablation runs (variants as config overrides) and how its results are tabulated;
-no flags, so importable anywhere."""
+"""The paper's ablations on one class (``experiments.sweep --plan=<ablation>``), each a set of
+full runs (both stages) with a table and a plot:
 
+  views          m = 1..7 template views (the paper's Figure: Acc_pi/6 and MedErr vs m)
+  query_branch   with and without L(I2) as the pose network's second input
+  regime         N (real-like images only) vs D (plus clean renders of other instances)
+  baseline       the method vs direct viewpoint classification at the same step budget
+  labels         method vs baseline at 250, 1,000, 5,000 pose-labelled images
+  flip           stage 2 trained with and without the mirror flip (data.augment.flip_prob)
+  variants       any ``sweeps.variants`` specs (name:key=value,...), the first the reference
+
+All runs of a plan share one generated data set; runs whose stage 1 is identical reuse the
+first run's trained descriptor network (``sweeps.sharing``: its checkpoint is copied, so
+stage 1 is skipped). A run that already finished with the same config (its report written)
+is read back, not trained or scored again, so an interrupted plan, or one given an extra
+row, resumes. Every variant is compared with the first on the same test images: the table
+gives the differences with 95% paired-bootstrap intervals, so that noise is not read as an
+effect.
+"""
+
+import json
 from pathlib import Path
 
 import numpy as np
 
-from mvkp_jax import atomic, evaluation, plots
+from mvkp_jax import atomic, evaluation, pipeline, plots
+from mvkp_jax import workdir as wd
 from mvkp_jax.bootstrap import (format_differences_table, paired_difference,
                                 seeded_curve_difference, seeded_difference, seeded_interval)
+from mvkp_jax.errors import UserError
 from mvkp_jax.metrics import ACC_THRESHOLDS_DEG, format_metrics_table, viewpoint_metrics
 from mvkp_jax.scoring import paired_groups
+from mvkp_jax.sweeps.sharing import plan_sharing
 
 ABLATIONS = ("views", "query_branch", "regime", "baseline", "labels", "flip")
 
@@ -32,32 +53,49 @@ def variants(ablation: str, views=(1, 2, 3, 4, 5, 6, 7), labels=(250, 1000, 5000
     if finetuned_row and ablation not in ("views", "labels"):
         raise ValueError(f"finetuned_row applies to the views and labels ablations, "
                          f"not {ablation!r}")
+    return _with_sharing(_rows(ablation, views, labels, finetuned_row))
+
+
+def custom_variants(specs) -> list[tuple[str, dict, bool]]:
+    """(name, overrides, shares stage 1) of ``sweeps.variants.Variant`` s, the first the
+    reference (the ``variants`` plan)."""
+    if any(v.time_factor != 1.0 for v in specs):
+        raise UserError("@time applies to --plan=capacity only")
+    return _with_sharing([(v.name, dict(v.overrides)) for v in specs])
+
+
+def _with_sharing(rows: list[tuple[str, dict]]) -> list[tuple[str, dict, bool]]:
+    shares = plan_sharing([overrides for _, overrides in rows])
+    return [(name, overrides, share) for (name, overrides), share in zip(rows, shares)]
+
+
+def _rows(ablation: str, views, labels, finetuned_row: bool) -> list[tuple[str, dict]]:
     tuned = {"pose.finetune_encoder": True}
     if ablation == "labels":
         rows = []
         for n in labels:
             counts = {"data.num_pose_labels": int(n)}
-            rows.append((f"method n={int(n)}", {"method": "method", **counts}, True))
+            rows.append((f"method n={int(n)}", {"method": "method", **counts}))
             if finetuned_row:
                 rows.append((f"method {FINETUNED} n={int(n)}",
-                             {"method": "method", **counts, **tuned}, True))
-            rows.append((f"baseline n={int(n)}", {"method": "baseline", **counts}, False))
+                             {"method": "method", **counts, **tuned}))
+            rows.append((f"baseline n={int(n)}", {"method": "baseline", **counts}))
         return rows
     if ablation == "views":
-        rows = [(f"m={m}", {"model.num_views": int(m)}, True) for m in views]
+        rows = [(f"m={m}", {"model.num_views": int(m)}) for m in views]
         if finetuned_row:
-            rows += [(f"m={m} {FINETUNED}", {"model.num_views": int(m), **tuned}, True)
+            rows += [(f"m={m} {FINETUNED}", {"model.num_views": int(m), **tuned})
                      for m in views]
         return rows
     if ablation == "query_branch":
-        return [("with L(I2)", {"model.pose.use_query_branch": True}, True),
-                ("without L(I2)", {"model.pose.use_query_branch": False}, True)]
+        return [("with L(I2)", {"model.pose.use_query_branch": True}),
+                ("without L(I2)", {"model.pose.use_query_branch": False})]
     if ablation == "flip":  # the training-time mirror flip, stage 2 only (train.augment)
-        return [("no flip", {"data.augment.flip_prob": 0.0}, True),
-                ("flip 0.5", {"data.augment.flip_prob": 0.5}, True)]
+        return [("no flip", {"data.augment.flip_prob": 0.0}),
+                ("flip 0.5", {"data.augment.flip_prob": 0.5})]
     if ablation == "regime":
-        return [("N", {"data.regime": "N"}, False), ("D", {"data.regime": "D"}, False)]
-    return [("method", {"method": "method"}, False), ("baseline", {"method": "baseline"}, False)]
+        return [("N", {"data.regime": "N"}), ("D", {"data.regime": "D"})]
+    return [("method", {"method": "method"}), ("baseline", {"method": "baseline"})]
 
 
 def swept_value(name: str) -> int:
@@ -262,4 +300,62 @@ def _plot_sweep(root: Path, ablation: str, config, names: list[str], *, value, b
         path, xlabel, what = root / "labels.png", "pose-labelled training images", "pose labels"
     return plots.plot_lines_vs(xs, panels, path, xlabel=xlabel, intervals=intervals,
                                title=f"{config.category}: accuracy vs {what} ({about})")
+
+
+def run(ablation: str, base, root: Path, plan: list[tuple[str, dict, bool]],
+        seeds: list[int]) -> str:
+    """Train and evaluate every (seed, variant) of ``plan`` in ``root`` (reading back runs
+    that finished with the same config), then write the summary (``write_summary``, or
+    ``write_seeded_summary`` with several seeds); returns its table. Variants that share
+    stage 1 share it across seeds too (trained once, with the first seed)."""
+    if ablation == "labels":
+        check_label_counts(base, root, plan, seeds,
+                           [int(o["data.num_pose_labels"]) for _, o, _ in plan])
+    results, workdirs, first = {}, {}, None
+    for seed in seeds:
+        for name, overrides, shares_stage1 in plan:
+            workdir = root / run_directory(name, seed if len(seeds) > 1 else None)
+            if shares_stage1 and first is not None and not wd.checkpoints_dir(workdir).exists():
+                wd.copy_stage(first, workdir, "descriptor")
+            config = apply_overrides(base, {**overrides, "seed": seed})
+            report = finished_report(config, workdir)
+            if report is None:
+                report = pipeline.train_and_evaluate(config, workdir)
+            else:
+                print(f"{name}, seed {seed}: finished before, read from {workdir}")
+            results.setdefault(name, []).append(report["per_class"][base.category])
+            workdirs.setdefault(name, []).append(workdir)
+            first = first or workdir
+    if len(seeds) == 1:
+        return write_summary(root, ablation, base, {n: r[0] for n, r in results.items()},
+                             {n: w[0] for n, w in workdirs.items()})
+    return write_seeded_summary(root, ablation, base, workdirs, seeds)
+
+
+def finished_report(config, workdir: Path) -> dict | None:
+    """The evaluation report of a run that finished in ``workdir`` with exactly ``config``
+    (its stored config.json equal, its report and test predictions written); else None."""
+    report_file = wd.report_dir(workdir) / "report.json"
+    if not (report_file.exists() and wd.predictions_path(workdir).exists()):
+        return None
+    stored = wd.read_stored_config(workdir)
+    if stored != json.loads(config.to_json_best_effort(sort_keys=True)):
+        return None
+    return json.loads(report_file.read_text())
+
+
+def check_label_counts(base, root: Path, plan, seeds: list[int], labels: list[int]) -> None:
+    """Raise ``UserError`` before any training when an n of ``labels`` exceeds the
+    pose-labelled training images (generation drops a few images, so the count can be
+    below data.num_train)."""
+    from mvkp_jax.data.sources import prepare_data
+
+    name, overrides, _ = plan[0]
+    config = apply_overrides(base, {**overrides, "seed": seeds[0]})
+    workdir = root / run_directory(name, seeds[0] if len(seeds) > 1 else None)
+    available = len(prepare_data(config, workdir).pose_images(0))
+    too_many = sorted(set(n for n in labels if n > available))
+    if too_many:
+        raise UserError(f"--labels={','.join(map(str, too_many))}: the data has only "
+                        f"{available} pose-labelled training images; use n <= {available}")
 

@@ -1,6 +1,6 @@
 """Two settings, each trained with several seeds, compared on every test split they share
-(``experiments.seeded_compare``), or one setting's seeds scored together
-(``experiments.seeded_score``). Flag-free, so tests import it.
+(``experiments.analyze seeds`` with ``--reference`` and ``--variant``), or one setting's
+seeds scored together (``analyze seeds --workdirs``).
 
 Run s of the variant is paired with run s of the reference (e.g. the two share run s's stage
 1), and every run must have scored the same images of a split. Each split gets the mean over
@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from experiments import symmetry_plan
+from mvkp_jax.analysis import symmetry
 from mvkp_jax import bootstrap, scoring
 from mvkp_jax.calibration import THRESHOLD_DEG
 from mvkp_jax.data.synthetic_format import EXTRA_SPLITS
@@ -96,9 +96,9 @@ def format_score_table(results: dict[str, dict[str, Any]], workdirs: Sequence[st
     for split, r in results.items():
         m = r["metrics"]
         objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
-        lines.append(f"| {split} | {r['n']}{objects} | {symmetry_plan.value_cell(m['acc_pi_6'])}"
-                     f" | {_values(m['acc_pi_6'])} | {symmetry_plan.value_cell(m['acc_pi_8'])} | "
-                     f"{symmetry_plan.value_cell(m['acc_pi_12'])} | "
+        lines.append(f"| {split} | {r['n']}{objects} | {symmetry.value_cell(m['acc_pi_6'])}"
+                     f" | {_values(m['acc_pi_6'])} | {symmetry.value_cell(m['acc_pi_8'])} | "
+                     f"{symmetry.value_cell(m['acc_pi_12'])} | "
                      f"{m['med_err']['value']:.1f} [{m['med_err']['low']:.1f}, "
                      f"{m['med_err']['high']:.1f}] | {_values(m['med_err'], '.1f')} |")
     return "\n".join(lines) + "\n"
@@ -108,15 +108,15 @@ def format_score_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> 
     """Markdown: ``score_by_style``'s Acc_pi/6 and ratios to in-family, a row per split and
     style, plain and up to symmetry."""
     def ratio(r, key):
-        return "n/a" if key not in r else (f"{symmetry_plan.value_cell(r[key])} "
+        return "n/a" if key not in r else (f"{symmetry.value_cell(r[key])} "
                                            f"({_values(r[key])})")
 
     lines = ["| split | style | n (objects) | Acc_pi/6 | up to symmetry | ratio to all "
              "in-family (per seed) | up to symmetry (per seed) |",
              "|---|---|---:|---:|---:|---:|---:|"]
     for head, r in _style_rows(by_style):
-        lines.append(f"{head}{symmetry_plan.value_cell(r['acc_pi_6'])} | "
-                     f"{symmetry_plan.value_cell(r['acc_pi_6_symmetry_aware'])} | "
+        lines.append(f"{head}{symmetry.value_cell(r['acc_pi_6'])} | "
+                     f"{symmetry.value_cell(r['acc_pi_6_symmetry_aware'])} | "
                      f"{ratio(r, 'ratio')} | {ratio(r, 'ratio_symmetry_aware')} |")
     return "\n".join(lines) + "\n"
 
@@ -151,8 +151,8 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
         objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
         lines.append(
             f"| {split} | {r['n']}{objects} | {r['reference']['acc_pi_6']['value']:.3f} | "
-            f"{r['variant']['acc_pi_6']['value']:.3f} | {symmetry_plan.difference_cell(a)} | "
-            f"{symmetry_plan.per_seed_cell(a)} | "
+            f"{r['variant']['acc_pi_6']['value']:.3f} | {symmetry.difference_cell(a)} | "
+            f"{symmetry.per_seed_cell(a)} | "
             f"{m['difference']:+.2f} [{m['low']:+.2f}, {m['high']:+.2f}] |")
     return "\n".join(lines) + "\n"
 
@@ -160,7 +160,7 @@ def format_table(results: dict[str, dict[str, Any]], reference: Sequence[str],
 def compare_by_style(reference: Sequence[str], variant: Sequence[str], *,
                      num_resamples: int = 2000) -> dict[str, dict[str, dict[str, Any]]]:
     """Per split and per model style of a synthetic set, the paired variant-minus-reference
-    Acc_pi/6 over seeds, plain and up to each model's symmetry (``symmetry_plan``):
+    Acc_pi/6 over seeds, plain and up to each model's symmetry (``analysis.symmetry``):
     {split: {style: {"n", "n_objects", "acc_pi_6", "acc_pi_6_symmetry_aware"
     (``bootstrap.seeded_difference``'s "acc_pi_6"), and "ratio", "ratio_symmetry_aware":
     {"reference", "variant"}: each setting's Acc_pi/6 on the style's images over its Acc_pi/6
@@ -199,7 +199,7 @@ def _by_style(runs: Sequence[str], cells, arms: dict[str, slice] | None, num_res
     setting, all rows, the ratio itself)."""
     if any(load_config(w).data.source != "synthetic" for w in runs):
         return {}
-    scored = [symmetry_plan.rescore_with_errors(w)[1] for w in runs]
+    scored = [symmetry.rescore_with_errors(w)[1] for w in runs]
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for split in [s for s in TEST_SPLITS if all(s in errors for errors in scored)]:
         first = scored[0][split]
@@ -244,12 +244,12 @@ def _style_ratio(errors: np.ndarray, scored: list, kind: str, groups: np.ndarray
 
 def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown: ``compare_by_style``'s differences, a row per split and style."""
-    cell = symmetry_plan.difference_cell
+    cell = symmetry.difference_cell
 
     def ratios(r, key):
         if key not in r:
             return "n/a"
-        return " / ".join(symmetry_plan.value_cell(r[key][arm])
+        return " / ".join(symmetry.value_cell(r[key][arm])
                           for arm in ("reference", "variant"))
 
     lines = ["| split | style | n (objects) | Acc_pi/6 variant minus reference | per seed | "
@@ -257,7 +257,7 @@ def format_style_table(by_style: dict[str, dict[str, dict[str, Any]]]) -> str:
              "symmetry |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for head, r in _style_rows(by_style):
         lines.append(f"{head}{cell(r['acc_pi_6'])} | "
-                     f"{symmetry_plan.per_seed_cell(r['acc_pi_6'])} | "
+                     f"{symmetry.per_seed_cell(r['acc_pi_6'])} | "
                      f"{cell(r['acc_pi_6_symmetry_aware'])} | {ratios(r, 'ratio')} | "
                      f"{ratios(r, 'ratio_symmetry_aware')} |")
     return "\n".join(lines) + "\n"

@@ -1,5 +1,5 @@
 """How well a trained model fits its own training images, beside its held-out ones
-(``experiments.fit_gap``). Flag-free, so tests import it.
+(``experiments.evaluate --splits`` predicts, ``experiments.analyze fit`` tabulates).
 
 A model that scores low on the very images it was trained on is short of capacity or steps
 (more data will not lift it); one that fits them and fails on held-out images is short of
@@ -10,60 +10,52 @@ data or invariance. The same seeded sample size of each split is scored with the
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-from experiments import symmetry_plan
 from mvkp_jax import bootstrap, scoring
 from mvkp_jax import workdir as wd
+from mvkp_jax.analysis import symmetry
+from mvkp_jax.analysis.split_predictions import (SplitLoader, metrics_of,  # noqa: F401
+                                                 predict_splits, sample_indices)
 from mvkp_jax.data import sources
 from mvkp_jax.metrics import ERROR_MODES, azimuth_error_modes
 from mvkp_jax.report import MODE_LABELS, error_modes_cells
-
-SplitLoader = Callable[[str], dict[str, np.ndarray]]
-
-
-def sample_indices(num_images: int, sample_size: int, seed: int) -> np.ndarray:
-    """Sorted indices of a seeded uniform sample of ``sample_size`` of ``num_images`` images
-    without replacement (all of them when there are no more)."""
-    if sample_size < 1:
-        raise ValueError(f"sample size must be >= 1; got {sample_size}")
-    if num_images <= sample_size:
-        return np.arange(num_images)
-    rng = np.random.default_rng([seed, num_images])
-    return np.sort(rng.choice(num_images, size=sample_size, replace=False))
 
 
 def score_splits(predict_fn: scoring.PredictFn, load_split: SplitLoader, splits: Sequence[str],
                  *, sample_size: int, seed: int = 0, keep_predictions: bool = False
                  ) -> dict[str, dict[str, Any]]:
-    """Each split's sample scored: {split: {"n", "n_objects" (None: not known), "metrics"
-    (``scoring.evaluate``'s, with 95% intervals over the objects), "error_modes"
+    """``summarise`` of each split's sample predicted by ``predict_fn``
+    (``split_predictions.predict_splits``). With ``keep_predictions`` each split also holds
+    "predictions": the per-image arrays (B,) / (B, 3) and "index", the sampled images'
+    indices in the split (B,)."""
+    predictions = predict_splits(predict_fn, load_split, splits, sample_size=sample_size,
+                                 seed=seed)
+    scored = summarise(predictions)
+    if keep_predictions:
+        for split, p in predictions.items():
+            scored[split]["predictions"] = p
+    return scored
+
+
+def summarise(predictions: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+    """Each split's saved predictions scored: {split: {"n", "n_objects" (None: not known),
+    "metrics" (``scoring.evaluate``'s, with 95% intervals over the objects), "error_modes"
     (``metrics.azimuth_error_modes``), "minus_last" (this split's Acc_pi/6 and MedErr minus
-    the last split's, ``bootstrap.independent_difference``; absent on the last)}}. With
-    ``keep_predictions`` each split also holds "predictions": ``scoring.evaluate``'s per-image
-    arrays (B,) / (B, 3) and "index", the sampled images' indices in the split (B,)."""
-    if not splits:
+    the last split's, ``bootstrap.independent_difference``; absent on the last)}}."""
+    if not predictions:
         raise ValueError("give at least one split")
     scored, errors = {}, {}
-    for split in splits:
-        arrays = load_split(split)
-        if not len(arrays["image"]):
-            raise ValueError(f"split {split!r} has no images")
-        idx = sample_indices(len(arrays["image"]), sample_size, seed)
-        predictions, metrics = scoring.evaluate(
-            predict_fn, {k: np.asarray(v)[idx] for k, v in arrays.items()
-                         if k in ("image", "angles", "instance")}, intervals=True)
-        groups = bootstrap.known_groups(predictions.get("instance"))
-        errors[split] = (predictions["error_deg"], groups)
-        scored[split] = {"n": int(idx.size),
+    for split, p in predictions.items():
+        groups = bootstrap.known_groups(p.get("instance"))
+        errors[split] = (p["error_deg"], groups)
+        scored[split] = {"n": int(len(p["error_deg"])),
                          "n_objects": None if groups is None else int(np.unique(groups).size),
-                         "metrics": metrics,
-                         "error_modes": azimuth_error_modes(predictions["predicted"],
-                                                            predictions["true"])}
-        if keep_predictions:
-            scored[split]["predictions"] = {**predictions, "index": idx}
+                         "metrics": metrics_of(p),
+                         "error_modes": azimuth_error_modes(p["predicted"], p["true"])}
+    splits = list(predictions)
     last = splits[-1]
     for split in splits[:-1]:
         (a, ga), (b, gb) = errors[split], errors[last]
@@ -108,7 +100,7 @@ def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
             objects = "" if r["n_objects"] is None else f" ({r['n_objects']})"
             acc = _with_interval(m["acc_pi_6"], ci.get("acc_pi_6"), ".3f")
             med = _with_interval(m["med_err"], ci.get("med_err"), ".1f")
-            minus = symmetry_plan.difference_cell(r.get("minus_last", {}).get("acc_pi_6"))
+            minus = symmetry.difference_cell(r.get("minus_last", {}).get("acc_pi_6"))
             modes = " | ".join(error_modes_cells(r["error_modes"]))
             lines.append(f"| {workdir} | {split} | {r['n']}{objects} | {acc} | {med} | "
                          f"{minus} | {modes} |")

@@ -1,4 +1,4 @@
-"""The demo's headline line (flag-free, so importable anywhere)."""
+"""The headline line of ``experiments.demo``: the result beside chance and stage 1."""
 
 import numpy as np
 

@@ -1,6 +1,6 @@
 """How every entry point ends on a user error: one line on stderr and exit status 2.
 
-    from experiments import cli
+    from mvkp_jax import cli
     ...
     if __name__ == "__main__":
         cli.run(main)
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
 from absl import app, flags
-from ml_collections import config_flags
+from ml_collections.config_flags import config_flags as config_flags_impl
 
 from mvkp_jax.errors import UserError
 
@@ -82,12 +82,38 @@ def parse_flags(argv: Sequence[str]) -> list[str]:
         fail(f"config file does not load: {one_line(err)}")
 
 
-def define_config_file(name: str, default: str, help_string: str, **kwargs):
-    """``config_flags.DEFINE_config_file``. Without ``--<name>=...`` on the command line it
-    applies the ``--<name>.<field>`` overrides to the default file while defining the flag,
-    at import: an unknown field there is one line too."""
+def config_path(spec: str) -> str:
+    """A ``--config`` value as a file path: a shipped config's bare name (``quick``, or
+    ``quick:smoke`` with its ``get_config`` argument) becomes its file in
+    ``mvkp_jax.configs``; anything else (a path) is returned as given."""
+    from mvkp_jax import configs
+
+    name, colon, arg = spec.partition(":")
+    if name in configs.NAMES:
+        return str(Path(configs.__file__).parent / f"{name}.py") + colon + arg
+    return spec
+
+
+class _ConfigParser(config_flags_impl.ConfigFileFlagParser):
+    """``ConfigFileFlagParser`` that also takes a shipped config's bare name."""
+
+    def parse(self, path):
+        return super().parse(config_path(path))
+
+
+def define_config_file(name: str, default: str, help_string: str, *,
+                       lock_config: bool = True, **kwargs):
+    """``config_flags.DEFINE_config_file`` whose value is a config file's path or a shipped
+    config's name (``config_path``). Without ``--<name>=...`` on the command line it applies
+    the ``--<name>.<field>`` overrides to the default while defining the flag, at import: an
+    unknown field there is one line too."""
     try:
-        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
+        # As DEFINE_config_file builds its flag, with the parser swapped (ml_collections 1.x).
+        flag = config_flags_impl._ConfigFlag(  # noqa: SLF001
+            parser=_ConfigParser(name=name, lock_config=lock_config),
+            serializer=flags.ArgumentSerializer(), name=name, default=default,
+            help_string=help_string, flag_values=flags.FLAGS, **kwargs)
+        return flags.DEFINE_flag(flag, flags.FLAGS)
     except (AttributeError, KeyError) as err:
         if _verbose(sys.argv):
             raise
