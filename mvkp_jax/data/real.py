@@ -1,8 +1,10 @@
 """Real-image datasets in the common batch format: one dataset and a registry of loaders.
 
-Every loader (``pascal3d``, ``objectnet3d``, ``keypoint5``) returns a list of
-:class:`~mvkp_jax.data.records.RealObject` in original-image coordinates; :class:`RealDataset` turns them into the
-batch format of ``mvkp_jax.data.batch`` with the same preprocessing as the synthetic data:
+Every loader (``pascal3d``, ``objectnet3d``, ``keypoint5``, and ``folder``: the user's own
+labelled photos, ``mvkp_jax.data.folder``) returns a list of
+:class:`~mvkp_jax.data.records.RealObject` in original-image coordinates;
+:class:`RealDataset` turns them into the batch format of ``mvkp_jax.data.batch`` with the
+same preprocessing as the synthetic data:
 ``preprocess.crop_and_resize`` to the object box (long side = ``image_size``, zero padded),
 keypoints through the same transform, dense skeleton points by ``keypoints.densify`` and
 ``keypoints.prune_real_points``.
@@ -22,7 +24,7 @@ import numpy as np
 
 from mvkp_jax import keypoints as kp_lib
 from mvkp_jax import preprocess
-from mvkp_jax.data import keypoint5, objectnet3d, pascal3d
+from mvkp_jax.data import folder, keypoint5, objectnet3d, pascal3d
 from mvkp_jax.data.records import RealObject
 
 
@@ -101,15 +103,17 @@ SOURCES: dict[str, Callable[[str, str, str], list[RealObject]]] = {
     "pascal3d": _load_pascal3d,
     "objectnet3d": _load_objectnet3d,
     "keypoint5": _load_keypoint5,
+    "folder": folder.load_folder,
 }
 
 
 def make_source(source_name: str, root: str | os.PathLike, category: str, split: str,
                 image_size: int) -> RealDataset:
-    """The real dataset ``source_name`` ("pascal3d", "objectnet3d", "keypoint5") as batches.
+    """The real dataset ``source_name`` ("pascal3d", "objectnet3d", "keypoint5", "folder")
+    as batches.
 
     Splits: see each loader (Pascal3D+: train, val, pascal_val_easy, ...; ObjectNet3D:
-    train, val, test; Keypoint-5: all, train, val).
+    train, val, test; Keypoint-5: all, train, val; a folder: its ``split`` column).
     """
     if source_name not in SOURCES:
         raise ValueError(f"unknown data source {source_name!r}; expected one of "

@@ -1,5 +1,6 @@
 """The record of one annotated real object, which every real-image loader returns
-(``pascal3d``, ``objectnet3d``, ``keypoint5``) and ``real.RealDataset`` turns into batches."""
+(``pascal3d``, ``objectnet3d``, ``keypoint5``, ``folder``) and ``real.RealDataset`` turns into
+batches."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ class RealObject:
     """One annotated object of a real image (original-image pixels, ``batch`` conventions).
 
     Attributes:
-      source: dataset name ("pascal3d", "objectnet3d", "keypoint5").
+      source: dataset name ("pascal3d", "objectnet3d", "keypoint5", "folder").
       image_id: image id within the dataset.
       image_path: the image file.
       category: our category name (chair, sofa, bed, table).

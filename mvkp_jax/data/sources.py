@@ -21,7 +21,7 @@ from absl import logging
 
 from mvkp_jax import atomic, config_schema, geometry
 from mvkp_jax import workdir as wd
-from mvkp_jax.data import clean_renders, synthetic, synthetic_format
+from mvkp_jax.data import clean_renders, folder, synthetic, synthetic_format
 from mvkp_jax.data.batch import make_pair_batch
 from mvkp_jax.data.real import make_source
 from mvkp_jax.data.sampling import ArrayDataset, ConcatDataset, Dataset, SubsetDataset
@@ -221,8 +221,8 @@ def _synthetic_extra_splits(config, workdir: Path) -> dict[str, Dataset]:
 def _real_split_names(config) -> tuple[str, str, str]:
     """The source's own names of our train / val / test splits."""
     return {"pascal3d": ("train", "val", "pascal_val_easy"),
-            "objectnet3d": ("train", "val", "test")}.get(config.data.source,
-                                                         ("train", "val", "val"))
+            "objectnet3d": ("train", "val", "test"),
+            "folder": ("train", "val", "test")}.get(config.data.source, ("train", "val", "val"))
 
 
 def _real_splits(config) -> tuple[Dataset, Dataset, Dataset]:
@@ -296,6 +296,9 @@ def prepare_data(config: ml_collections.ConfigDict, workdir: str | Path) -> Expe
         extra = _synthetic_extra_splits(config, workdir)
     else:
         train, val, test = _real_splits(config)
+        if (d.source == "folder" and config.method == "method"
+                and "descriptor" not in wd.shared_stages(workdir)):
+            folder.require_keypoints(train.objects, d.root)
     size, seed = int(d.image_size), int(config.seed)
     cache = wd.renders_dir(workdir)
     template = _template(config)
