@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 TORCH_STAMP := $(TORCH_VENV)/.installed
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test venv torch-env bench clean
+.PHONY: demo test venv torch-env bench clean pretrained
 
 venv: $(STAMP)
 
@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt
 # PyTorch is a test reference and benchmark peer only. This machine has a CPU wheel for
 # Python 3.11, so it lives in its own environment, driven as a subprocess. Without it the torch
 # parity tests skip (listed by -rs), except under CI=true or REQUIRE_TORCH=1, where a torch
-# environment that cannot be built fails this target (and tests/conftest.py fails the session).
+# environment that cannot be built fails this target (and tests/conftest.py fails the pytest session).
 TORCH_REQUIRED := $(if $(filter 1 true yes on TRUE True,$(CI) $(REQUIRE_TORCH)),1,)
 
 torch-env: $(TORCH_STAMP)
@@ -50,6 +50,16 @@ test: venv torch-env
 
 demo: venv
 	$(PY) -m experiments.demo --workdir=runs/demo
+
+# One shipped model from a seed: train mvkp_jax/configs/pretrained.py, then export the bundle
+# into the package (replacing only a bundle the exporter wrote): make pretrained CATEGORY=sofa SEED=0
+CATEGORY ?= chair
+SEED ?= 0
+pretrained: venv
+	$(PY) -m experiments.train --config=experiments/configs/pretrained.py \
+	  --config.category=$(CATEGORY) --config.seed=$(SEED) --workdir=runs/pretrained/$(CATEGORY)
+	$(PY) -m mvkp_jax.pretrained export --workdir=runs/pretrained/$(CATEGORY) \
+	  --name=$(CATEGORY) --out=mvkp_jax/assets/pretrained/$(CATEGORY) --overwrite
 
 bench: venv torch-env
 	$(PY) -m benchmarks.render

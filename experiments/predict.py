@@ -1,6 +1,9 @@
-r"""Predict viewpoints of object crops with a trained workdir (the method or the baseline).
+r"""Predict viewpoints of object crops with a trained workdir (the method or the baseline) or
+a model bundle (``--model``: a shipped model's name or a bundle folder; see
+``mvkp_jax.pretrained``). Exactly one of ``--workdir`` and ``--model`` is given.
 
   python -m experiments.predict --workdir=runs/demo --images='crops/*.png' --output=pred.jsonl
+  python -m experiments.predict --model=chair --images='crops/*.png' --output=pred.jsonl
   python -m experiments.predict --workdir=runs/demo --images='photos/*.jpg' \
       --boxes=boxes.json --output=pred.jsonl
 
@@ -21,11 +24,11 @@ FIFO or character device is written through; otherwise the output is written to 
 file beside it and renamed (with ``--overwrite``) or linked exclusively (without: a file that
 appeared there meanwhile is left as it is and the run refused) at the end, so a failed run
 leaves no partial file. Refused before any work: an output that is one of the inputs, a
-directory, a block device, a symbolic link to nothing, an existing file of the workdir or
-anything inside its ``checkpoints/``, a folder that cannot be written, and an existing output
-without ``--overwrite``. An image that cannot be used (missing, not decodable, an unsupported
-pixel type, float values outside [0, 1], too small, a box with less than half of its area
-inside the image) is reported by file name and skipped.
+directory, a block device, a symbolic link to nothing, an existing file of the workdir (or
+bundle) or anything inside its ``checkpoints/``, a folder that cannot be written, and an
+existing output without ``--overwrite``. An image that cannot be used (missing, not decodable,
+an unsupported pixel type, float values outside [0, 1], too small, a box with less than half
+of its area inside the image) is reported by file name and skipped.
 
 Exit status: 0 when at least one image was predicted, 1 when none could be, 2 on a user
 error (bad flag or path; one line on stderr).
@@ -39,12 +42,15 @@ from pathlib import Path
 
 from absl import app, flags
 
-from experiments import cli
+from mvkp_jax import cli
 from mvkp_jax import image_files, output_file, runtime
 from mvkp_jax import workdir as wd
 from mvkp_jax.inference import PoseEstimator
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "Trained workdir.", required=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Trained workdir (or give --model).")
+_MODEL = flags.DEFINE_string("model", None, "A shipped model's name (python -m "
+                             "mvkp_jax.pretrained list) or a model bundle folder (or give "
+                             "--workdir).")
 _IMAGES = flags.DEFINE_string("images", None, "Glob of image files, e.g. 'crops/*.png'.",
                               required=True)
 _OUTPUT = flags.DEFINE_string("output", None, "Output JSONL file ('-': standard output).",
@@ -109,8 +115,9 @@ def predict_files(estimator: PoseEstimator, paths: list[str], boxes: dict, outpu
 
     Returns (images written, skipped paths); each skip is reported on stderr with its reason.
     """
+    folder = estimator.workdir or estimator.bundle
     out = check_output(output, paths, overwrite=overwrite,
-                       workdir=None if estimator.workdir is None else str(estimator.workdir))
+                       workdir=None if folder is None else str(folder))
     skipped = []
 
     def skip(path, err):
@@ -163,17 +170,26 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     if _BATCH.value <= 0:
         raise app.UsageError(f"--batch_size must be positive; got {_BATCH.value}")
+    if (_WORKDIR.value is None) == (_MODEL.value is None):
+        raise app.UsageError("give exactly one of --workdir (a trained workdir) and --model (a "
+                             "shipped model's name or a bundle folder)")
     matches = _image_paths(_IMAGES.value)
-    if not Path(_WORKDIR.value).is_dir():
+    if _WORKDIR.value is not None and not Path(_WORKDIR.value).is_dir():
         raise app.UsageError(f"--workdir={_WORKDIR.value} is not a directory")
+    folder = _WORKDIR.value
+    if _MODEL.value is not None:
+        from mvkp_jax.pretrained.find import resolve  # a missing model fails before any work
+
+        folder = str(resolve(_MODEL.value))
     paths = [p for p in matches if not os.path.isdir(p)]
     for p in sorted(set(matches) - set(paths)):
         print(f"skipping {p}: a directory, not an image", file=sys.stderr)
     boxes = _read_boxes(_BOXES.value)
     inputs = paths + ([_BOXES.value] if _BOXES.value else [])
-    check_output(_OUTPUT.value, inputs, overwrite=_OVERWRITE.value, workdir=_WORKDIR.value)
+    check_output(_OUTPUT.value, inputs, overwrite=_OVERWRITE.value, workdir=folder)
     runtime.quiet_library_logs()
-    estimator = PoseEstimator.from_checkpoint(_WORKDIR.value)  # turns on the XLA cache
+    estimator = (PoseEstimator.from_checkpoint(_WORKDIR.value) if _MODEL.value is None
+                 else PoseEstimator.from_pretrained(folder))  # both turn on the XLA cache
     written, skipped = predict_files(estimator, paths, boxes, _OUTPUT.value, _BATCH.value,
                                      overwrite=_OVERWRITE.value)
     skipped += sorted(set(matches) - set(paths))

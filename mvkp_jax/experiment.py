@@ -7,6 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import ml_collections
 from flax import nnx
 
@@ -16,7 +18,6 @@ from mvkp_jax.errors import CheckpointError
 from mvkp_jax.models.encoder import DescriptorEncoder
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
 from mvkp_jax.train.checkpoint import Checkpointer
-from mvkp_jax.train.experiment_state import abstract_train_state
 
 # The stage whose checkpoint holds the finished model of each ``config.method``.
 STAGE_OF_METHOD = {"method": "pose", "baseline": "baseline"}
@@ -48,6 +49,9 @@ def restore_model(workdir: str | Path, stage: str | None = None, best: bool = Tr
     """The trained model of ``stage`` in a workdir (default: the finished model of its
     ``config.method``), in eval mode.
 
+    Only the parameters and batch statistics are read (``model_restore_target``), not the
+    optimiser state.
+
     Returns:
       (config, model, checkpoint): checkpoint is {"stage", "step", "best"} of what was
       restored (the best by the validation metric if ``best`` and one restores, else the
@@ -69,13 +73,30 @@ def restore_model(workdir: str | Path, stage: str | None = None, best: bool = Tr
             "it with python -m experiments.train")
     # Shapes only: the restore overwrites every value, so nothing is initialised (or compiled).
     model = nnx.eval_shape(lambda: build_model(config, stage, rngs=nnx.Rngs(0)))
-    target = abstract_train_state(config, model, stage)
+    graphdef, params, rest = nnx.split(model, nnx.Param, ...)
+    target = model_restore_target(params, rest)
     if best:  # an unusable best falls back to the last checkpoint, with a warning
-        state, meta, use_best = checkpointer.restore_best_or_last(target)
+        state, meta, use_best = checkpointer.restore_best_or_last(target, partial=True)
     else:
-        (state, meta), use_best = checkpointer.restore(target), False
-    graphdef, _, _ = nnx.split(model, nnx.Param, ...)
-    model = nnx.merge(graphdef, state.params, state.rest)
+        (state, meta), use_best = checkpointer.restore(target, partial=True), False
+    model = nnx.merge(graphdef, state["params"], state.get("rest", rest))
     model.eval()
-    return config, model, {"stage": stage, "step": int(meta.get("step", state.step)),
-                           "best": bool(use_best)}
+    step = meta.get("step", state["step"])
+    return config, model, {"stage": stage, "step": int(step), "best": bool(use_best)}
+
+
+def model_restore_target(params: nnx.State, rest: nnx.State) -> dict[str, Any]:
+    """The part of a saved ``TrainState`` a trained model needs: {"params", "rest" (batch
+    statistics; left out when the model has none), "step"} as ShapeDtypeStructs on this
+    process's first device. The optimiser state and PRNG key are not read, so a checkpoint
+    of any optimiser (or none) restores."""
+    device = jax.sharding.make_single_device_sharding(jax.local_devices()[0])
+
+    def placed(leaf):
+        return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=device)
+
+    target = {"params": jax.tree.map(placed, params),
+              "step": jax.ShapeDtypeStruct((), jnp.int32, sharding=device)}
+    if jax.tree.leaves(rest):
+        target["rest"] = jax.tree.map(placed, rest)
+    return target

@@ -1,11 +1,16 @@
-"""Pose estimation for new images from any trained workdir (the method or the baseline).
+"""Pose estimation for new images from any trained workdir (the method or the baseline), or
+from a model bundle (``mvkp_jax.pretrained``: a shipped model by name, or any by path).
 
     >>> est = PoseEstimator.from_checkpoint("runs/demo")
+    >>> est = PoseEstimator.from_pretrained("chair")   # est.provenance: commit, figures, ...
     >>> result = est.predict(crops)            # (B, H, W, 3) uint8 or float in [0, 1]
     >>> result["azimuth"], result["confidence"]
     >>> est.predict_files(["a.png", "b.jpg"], boxes={"b.jpg": [10, 20, 200, 220]})
 
-``experiment.restore_model`` is the one restore path: evaluation and inference both use it.
+``experiment.restore_model`` is the one restore path of a workdir: evaluation and inference
+both use it. It reads the parameters and batch statistics only, not the optimiser state; a
+bundle holds nothing else.
+
 For the method, the m template views (``workdir.load_templates``, written at training time)
 and their keypoint descriptors are computed once in ``from_checkpoint`` and cached: ``predict`` runs
 only the encoder on the query, the correspondence maps and the pose network. The baseline
@@ -24,8 +29,9 @@ It comes with ``predict(..., ood=True)`` and by default from ``predict_files``, 
 encoder pass. ``in_distribution`` is ``ood_score <= ood_threshold``, the ``OOD_QUANTILE``
 quantile of the score over the workdir's validation images (at most
 ``OOD_REFERENCE_IMAGES``), computed on first use and kept in memory only: nothing is written
-to the workdir. The baseline has no templates, so both are unknown there (NaN and None), as
-is ``in_distribution`` when the workdir's validation split cannot be read.
+to the workdir (a bundle carries the threshold its export computed so). The baseline has no
+templates, so both are unknown there (NaN and None), as is ``in_distribution`` when the
+workdir's validation split cannot be read.
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ from mvkp_jax.calibration import THRESHOLD_DEG, PlattCalibration
 from mvkp_jax.decoding import decode_angles, pose_score
 from mvkp_jax.experiment import restore_model
 from mvkp_jax.models.pose_model import CorrespondencePoseModel, ViewpointBaseline
+from mvkp_jax.pretrained import load as bundles
 from mvkp_jax.test_time_flip import with_test_time_flip
 
 OUTPUT_KEYS = ("azimuth", "elevation", "tilt", "confidence", "raw_confidence", "calibrated")
@@ -56,6 +63,25 @@ OOD_KEYS = ("ood_score", "in_distribution")  # with ood=True (predict_files' def
 OOD_QUANTILE = 0.99
 OOD_REFERENCE_IMAGES = 512
 _UNSET = object()
+
+
+def _usable_calibration(calibration: PlattCalibration | None, flip: bool,
+                        checkpoint: Mapping[str, Any], folder: Path
+                        ) -> PlattCalibration | None:
+    """``calibration`` if it was fitted for this test-time flip setting and checkpoint, else
+    None with a warning (confidence is then the raw score)."""
+    if calibration is not None and calibration.test_time_flip != flip:
+        logging.warning("%s was fitted with test_time_flip=%s, not %s: confidence is the "
+                        "raw score (re-run experiments.evaluate to refit)",
+                        wd.calibration_path(folder), calibration.test_time_flip, flip)
+        return None
+    if calibration is not None and calibration.checkpoint != checkpoint:
+        logging.warning("%s was fitted for checkpoint %s, not the restored %s: "
+                        "confidence is the raw score (re-run experiments.evaluate to "
+                        "refit)", wd.calibration_path(folder), calibration.checkpoint,
+                        checkpoint)
+        return None
+    return calibration
 
 
 def ood_statistic(similarities: jax.Array) -> jax.Array:
@@ -91,7 +117,10 @@ class PoseEstimator:
         self.decode = decode or str(config.pose.decode)
         self.test_time_flip = model_config.uses_test_time_flip(config, test_time_flip)
         self.workdir: Path | None = None
+        self.bundle: Path | None = None  # the model bundle it was loaded from
         self.checkpoint: dict[str, Any] = {}
+        # Where the model came from: the bundle's manifest less its config, or the workdir.
+        self.provenance: dict[str, Any] = {}
         self.calibration = calibration
         self.method = "baseline" if isinstance(model, ViewpointBaseline) else "method"
         model.eval()
@@ -189,21 +218,41 @@ class PoseEstimator:
             logging.warning("%s; confidence is the raw score", err)
             calibration = None
         flip = model_config.uses_test_time_flip(config, test_time_flip)
-        if calibration is not None and calibration.test_time_flip != flip:
-            logging.warning("%s was fitted with test_time_flip=%s, not %s: confidence is the "
-                            "raw score (re-run experiments.evaluate to refit)",
-                            wd.calibration_path(workdir), calibration.test_time_flip, flip)
-            calibration = None
-        if calibration is not None and calibration.checkpoint != checkpoint:
-            logging.warning("%s was fitted for checkpoint %s, not the restored %s: "
-                            "confidence is the raw score (re-run experiments.evaluate to "
-                            "refit)", wd.calibration_path(workdir), calibration.checkpoint,
-                            checkpoint)
-            calibration = None
+        calibration = _usable_calibration(calibration, flip, checkpoint, workdir)
         estimator = cls(config, model, templates, decode=decode, calibration=calibration,
                         test_time_flip=flip)
         estimator.workdir = workdir
         estimator.checkpoint = checkpoint
+        estimator.provenance = {"workdir": str(workdir), "name": str(config.name),
+                                "category": str(config.category),
+                                "seed": int(config.seed), "checkpoint": checkpoint}
+        return estimator
+
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | os.PathLike, *, decode: str | None = None,
+                        test_time_flip: bool | None = None, compilation_cache: bool = True
+                        ) -> PoseEstimator:
+        """Load a model bundle: a shipped model's name (``mvkp_jax/assets/pretrained/<name>``,
+        ``python -m mvkp_jax.pretrained list``) or a bundle's folder
+        (``mvkp_jax.pretrained.export``). Predicts as ``from_checkpoint`` of the workdir it
+        was exported from; ``provenance`` holds its manifest (less the config).
+
+        Raises:
+          BundleError: not found; a file that fails its checksum (named); a bundle format
+            or mvkp_jax range this installation does not read (both versions named).
+        """
+        if compilation_cache and not jax.config.jax_compilation_cache_dir:
+            runtime.enable_compilation_cache()
+        bundle = bundles.load(name_or_path)
+        checkpoint = dict(bundle.manifest.get("checkpoint") or {})
+        flip = model_config.uses_test_time_flip(bundle.config, test_time_flip)
+        calibration = _usable_calibration(bundle.calibration, flip, checkpoint, bundle.path)
+        estimator = cls(bundle.config, bundle.model, bundle.templates, decode=decode,
+                        calibration=calibration, test_time_flip=flip)
+        estimator.bundle = bundle.path
+        estimator.checkpoint = checkpoint
+        estimator.provenance = bundle.provenance
+        estimator.ood_threshold = (bundle.manifest.get("ood") or {}).get("threshold")
         return estimator
 
     def _prepare_one(self, image: Any, name: str) -> np.ndarray:

@@ -140,7 +140,7 @@ def test_a_tiny_image_is_refused(workdirs, tmp_path):
 
 
 def test_selective_gain_by_hand():
-    from experiments.flip_plan import selective_gain
+    from mvkp_jax.analysis.flip import selective_gain
 
     errors = np.array([10.0, 50.0, 20.0, 40.0])  # half within 30 degrees
     assert selective_gain(errors, np.array([0.9, 0.1, 0.8, 0.2])) == pytest.approx(0.5)
@@ -149,7 +149,7 @@ def test_selective_gain_by_hand():
 
 
 def test_flip_gain_scores_both_settings_and_writes_nothing(workdirs):
-    from experiments.flip_plan import compare_workdir
+    from mvkp_jax.analysis.flip import compare_workdir
     from mvkp_jax.bootstrap import known_groups, paired_difference
     from mvkp_jax.metrics import pose_errors_deg
 
@@ -188,7 +188,7 @@ def test_symmetry_gap_pairs_the_baseline_with_the_method(workdirs, tmp_path):
     method, baseline = workdirs["method"], workdirs["baseline"]
     files = {p: p.stat().st_mtime_ns for w in (method, baseline) for p in w.rglob("*")
              if p.is_file()}
-    out = subprocess.run([sys.executable, "-m", "experiments.symmetry_gap",
+    out = subprocess.run([sys.executable, "-m", "experiments.analyze", "symmetry",
                           f"--workdirs={method},{baseline}", f"--output={tmp_path / 'gap.md'}"],
                          cwd=repo, env={**os.environ, "PYTHONPATH": str(repo)},
                          capture_output=True, text=True, check=False, timeout=300)

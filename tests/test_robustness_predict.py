@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from absl import flags
 
-from experiments import cli
+from mvkp_jax import cli
 from experiments import predict as predict_cli
 from mvkp_jax import calibration, image_files, output_file, preprocess
 from mvkp_jax.data import sources

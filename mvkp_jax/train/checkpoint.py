@@ -164,9 +164,11 @@ class Checkpointer:
             raise CheckpointError(f"no complete checkpoint in {directory}")
         return manager, directory, int(step)
 
-    def restore(self, target: Any, *, step: int | None = None, best: bool = False
-                ) -> tuple[Any, dict[str, Any]]:
-        """Restore into the structure of ``target`` (arrays or ShapeDtypeStructs).
+    def restore(self, target: Any, *, step: int | None = None, best: bool = False,
+                partial: bool = False) -> tuple[Any, dict[str, Any]]:
+        """Restore into the structure of ``target`` (arrays or ShapeDtypeStructs);
+        ``partial``: ``target`` names only some of the saved subtrees (e.g. ``{"params",
+        "rest"}`` of a train state) and only those are read.
 
         Returns:
           (state, meta) of ``step`` (default: the latest, or the best with ``best=True``).
@@ -176,9 +178,15 @@ class Checkpointer:
         manager, directory, step = self._open(best=best, step=step)
         verify_checksums(directory / str(step), step)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        if partial:
+            state_args = ocp.args.PyTreeRestore(
+                item=abstract, partial_restore=True,
+                restore_args=ocp.checkpoint_utils.construct_restore_args(abstract))
+        else:
+            state_args = ocp.args.StandardRestore(abstract)
         try:
             restored = manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+                state=state_args, meta=ocp.args.JsonRestore()))
         except Exception as err:  # Orbax raises many types; name the checkpoint instead.
             raise CheckpointError(
                 f"checkpoint {directory / str(step)} could not be restored "
@@ -191,8 +199,10 @@ class Checkpointer:
                 self.best_value = None
         return restored["state"], dict(restored["meta"])
 
-    def restore_best_or_last(self, target: Any) -> tuple[Any, dict[str, Any], bool]:
-        """(state, meta, best?) of the best checkpoint, else of the latest one.
+    def restore_best_or_last(self, target: Any, *, partial: bool = False
+                             ) -> tuple[Any, dict[str, Any], bool]:
+        """(state, meta, best?) of the best checkpoint, else of the latest one (``partial``:
+        as ``restore``).
 
         A best folder with no complete step, or whose step does not restore (corrupt,
         another model), falls back to the last checkpoint with a warning naming why.
@@ -201,14 +211,14 @@ class Checkpointer:
         """
         if self.best_directory.exists():
             try:
-                state, meta = self.restore(target, best=True)
+                state, meta = self.restore(target, best=True, partial=partial)
                 return state, meta, True
             except CheckpointError as err:
                 if not self.directory.exists():
                     raise
                 logging.warning("the best checkpoint is unusable (%s): using the last "
                                 "checkpoint of %s instead", err, self.directory)
-        state, meta = self.restore(target)
+        state, meta = self.restore(target, partial=partial)
         return state, meta, False
 
     def read_meta(self, *, best: bool = False, step: int | None = None) -> dict[str, Any]:
