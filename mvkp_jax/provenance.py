@@ -2,10 +2,11 @@
 
 Training on XLA's CPU backend is deterministic on one machine (a resumed run repeats an
 uninterrupted one bit for bit), but the same code, config and seed gave other stage-1 digits
-in session 17 than in sessions 10 and 13 (RESULTS.md). Code, config and data code were the
-same; what changed is not known, because nothing recorded the machine or a fingerprint of
-the rendered images. Session 19 found the synthetic set bit-identical on one machine and its
-image files different on another (same annotations, same template renders). ``record_run``
+on 2026-12-22 than on 2026-12-21 (docs/experiments/2026-12-22-stage1-drift.md). Code, config
+and data code were the same; what changed is not known, because nothing recorded the machine
+or a fingerprint of the rendered images. The synthetic set then proved bit-identical on one
+machine and its image files different on another, with the same annotations and template
+renders (docs/experiments/2026-12-23-synthetic-reproducibility.md). ``record_run``
 writes the machine, the software and those fingerprints into ``<workdir>/environment.json``
 at the start of every run in that workdir, and says when a resumed run's environment differs
 from the one before.

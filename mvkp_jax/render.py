@@ -228,7 +228,7 @@ class Renderer:
         """{"vendor", "renderer", "version"} of this context's OpenGL implementation, e.g.
         "llvmpipe (LLVM 15.0.6, 256 bits)" and "4.5 (Core Profile) Mesa 22.3.6": on the CPU
         the pixels are Mesa's (its vector width alone, 128 against 256 bits, changed none of
-        the chair renders and images measured in session 19; another version may)."""
+        the chair renders and images measured on 2026-12-23; another version may)."""
         if self._gl is None:
             raise RuntimeError("the renderer is closed")
         self._gl._platform.make_current()

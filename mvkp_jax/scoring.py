@@ -129,7 +129,7 @@ def paired_groups(predictions: Mapping[str, Mapping[str, np.ndarray]]) -> np.nda
     ``predictions`` maps a run's name to its per-image arrays (``workdir.load_predictions``).
     Every run must have scored the same images in the same order: equal "true" angles
     (``same_images``), and equal "instance" ids among the runs that carry them. Runs written
-    before session 17 carry no ids; the true angles tie them to the same images, so the ids
+    before 2026-12-22 carry no ids; the true angles tie them to the same images, so the ids
     of the other runs hold for them too. None when no run carries ids, or the ids name no
     object (real photographs, instance -1) or only one.
 

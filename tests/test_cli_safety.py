@@ -184,7 +184,7 @@ def test_a_workdir_older_than_a_field_resumes_only_at_its_legacy_value(tmp_path)
 
 def test_a_workdir_older_than_the_schedule_kwargs_resumes_at_their_no_op_values(tmp_path):
     old = smoke.get_config()
-    old.descriptor.schedule_kwargs = ml_collections.ConfigDict()  # as stored before session 17
+    old.descriptor.schedule_kwargs = ml_collections.ConfigDict()  # as stored before 2026-12-22
     old.pose.schedule_kwargs = ml_collections.ConfigDict()
     workdir = _stored_workdir(tmp_path, old)
     config = smoke.get_config()

@@ -111,7 +111,8 @@ class SceneConfig:
     split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
     # Views per instance of the scoring splits (``SCORING_SPLITS``); None: views_per_instance.
     # 1 scores as many objects as images: with 8 views, 38 held-out-style chairs read the
-    # style gap 0.11 low against 1,200 (RESULTS.md, "Full style coverage", session 23).
+    # style gap 0.11 low against 1,200
+    # (docs/experiments/2026-12-24-full-style-coverage.md).
     test_views_per_instance: int | None = None
     textures: bool = True  # per-part procedural materials; False: flat vertex colours
     shadow_prob: float = 0.7  # contact shadow on the ground (needs textures)

@@ -222,7 +222,7 @@ def contrastive_loss(desc1: jax.Array, desc2: jax.Array, points1: jax.Array,
     radius is ``hard_min_cells`` cells if given, else ``hard_min_fraction`` of the map's
     longer side (``exclusion_radius``: the authors' 4 cells on a 56-cell map).
 
-    The mining of sessions 1-2 (before the authors' rules were matched) is
+    The project's first mining rule (before the authors' rules were matched) is
     ``hard_fraction=0.5, hard_min_cells=4.0, random_min_cells=0.0``.
 
     Example:
