@@ -9,7 +9,7 @@ r"""Generate the embedded real-like image set of one class (format: ``mvkp_jax.d
 test_appearance]]), summing to 1; e.g. a scoring set for ``experiments.evaluate
 --data_root`` with many held-out-style chairs: ``--views_per_instance=1
 --split_fractions=0.05,0.15,0.3,0.5``
-(RESULTS.md, "Full style coverage, and 1,200 held-out-style chairs").
+(docs/experiments/2026-12-24-full-style-coverage.md).
 ``--nohold_out_styles`` draws every split from every style (then no test_ood fraction).
 ``--test_views_per_instance=1`` renders one view of each object of the scored splits
 (test, test_ood, test_appearance) and keeps ``--views_per_instance`` for train and val; the

@@ -29,7 +29,7 @@ Invisible template keypoints (``keypoint_mask`` False) give all-zero maps.
 
 Performance: the fast path (``correspondence_maps``) is one GEMM plus a fused relu / softmax;
 its measured figures (against PyTorch, NumPy and the GEMM floor, the XLA options and the
-bfloat16-input precision that were tried) live in RESULTS.md, "Benchmarks", and come from
+bfloat16-input precision that were tried) live in RESULTS.md (benchmarks table), and come from
 ``python -m benchmarks.correspondence``. For latency-bound calls on CPU, synchronous dispatch
 (``jax.config.update("jax_cpu_enable_async_dispatch", False)``, set by the application before
 its first computation) removed the ~70 us hand-off of each call to the CPU client's worker

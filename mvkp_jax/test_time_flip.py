@@ -8,11 +8,11 @@ of the two softmax distributions (the mean of the log-probabilities), which keep
 of one distribution, so ``decoding.pose_score`` and its calibration read it the same way.
 
 The combined prediction is mirror-equivariant by construction: the flipped image gets exactly
-the mirrored angles. Measured on 2,000 held-out procedural chairs (RESULTS.md, "Test-time
-flip"), it raised Acc_pi/6 by 0.018 to 0.041 for each of five trained models of the method
-(every paired interval above 0), at twice the inference cost. Every category of docs/method.md
-is left-right symmetric; for one that is not, turn it off (``config.pose.test_time_flip =
-False``).
+the mirrored angles. Measured on 2,000 held-out procedural chairs, it raised Acc_pi/6 by 0.018
+to 0.041 for each of five trained models of the method (every paired interval above 0), at
+twice the inference cost (docs/experiments/2026-12-21-test-time-flip.md). Every category of
+docs/method.md is left-right symmetric; for one that is not, turn it off
+(``config.pose.test_time_flip = False``).
 """
 
 from __future__ import annotations

@@ -2,9 +2,10 @@
 
 Stage 2 (and the direct baseline) first fits the label prior within a few hundred steps and
 then sits at that loss until the network starts to use its input; on the `cpu_full` budget
-that escape came anywhere from step 525 to step 3,050 (RESULTS.md, "The stage-2 loss
-plateau"). Two runs that differ by a data or model change also differ by this random
-delay, which can be most of their score difference, so comparisons should report it.
+that escape came anywhere from step 525 to step 3,050
+(docs/experiments/2026-12-22-stage2-loss-plateau.md). Two runs that differ by a data or model
+change also differ by this random delay, which can be most of their score difference, so
+comparisons should report it.
 """
 
 from __future__ import annotations
