@@ -12,13 +12,12 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from absl import flags
 from flax import nnx
 from scipy import stats
 
+import cli_in_process
 import mvkp_jax
 from experiments import predict as predict_cli
-from mvkp_jax import cli
 from mvkp_jax import workdir as wd
 from mvkp_jax.calibration import THRESHOLD_DEG
 from mvkp_jax.data import sources, synthetic
@@ -205,17 +204,7 @@ def test_export_never_writes_over_what_it_did_not_make(exported, tmp_path, monke
 def _predict(*args) -> int:
     """``python -m experiments.predict ARGS`` in-process (as ``cli.run`` calls it): the exit
     status."""
-    flags.FLAGS.unparse_flags()
-    try:
-        argv = flags.FLAGS(["predict", *map(str, args)])
-        try:
-            cli.guard(predict_cli.main)(argv)
-            code = 0
-        except SystemExit as exit_:
-            code = exit_.code
-    finally:
-        flags.FLAGS.unparse_flags()
-    return code
+    return cli_in_process.run_main(predict_cli.main, "predict", args)
 
 
 def test_predict_takes_a_bundle_with_model(exported, tmp_path, capsys):

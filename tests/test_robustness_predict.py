@@ -17,9 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from absl import flags
 
-from mvkp_jax import cli
+import cli_in_process
 from experiments import predict as predict_cli
 from mvkp_jax import calibration, image_files, output_file, preprocess
 from mvkp_jax.data import sources
@@ -51,16 +50,7 @@ def _run(monkeypatch, capsys, trained, *args) -> tuple[int, str, str]:
     stdout, stderr)."""
     workdir, estimator, _ = trained
     monkeypatch.setattr(PoseEstimator, "from_checkpoint", lambda *a, **k: estimator)
-    flags.FLAGS.unparse_flags()
-    try:
-        argv = flags.FLAGS(["predict", f"--workdir={workdir}", *map(str, args)])
-        try:
-            cli.guard(predict_cli.main)(argv)
-            code = 0
-        except SystemExit as exit_:
-            code = exit_.code
-    finally:
-        flags.FLAGS.unparse_flags()
+    code = cli_in_process.run_main(predict_cli.main, "predict", [f"--workdir={workdir}", *args])
     out = capsys.readouterr()
     return code, out.out, out.err
 
