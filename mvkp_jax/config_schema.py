@@ -85,7 +85,8 @@ OPTIONAL_FIELDS = ("data.num_pose_labels", "data.num_test_appearance", "data.num
                    "data.template_root", "descriptor.pair_max_azimuth_gap",
                    "descriptor.schedule_kwargs", "descriptor.supervision",
                    "model.correspondence.resize_to", "model.encoder.c5_kernel",
-                   "model.encoder.stn_loc_convs", "pose.feature_cache",
+                   "model.encoder.stn_loc_convs", "model.encoder.global_context",
+                   "pose.feature_cache",
                    "pose.feature_cache_copies", "pose.feature_cache_dtype",
                    "pose.schedule_kwargs")
 

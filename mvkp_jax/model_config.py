@@ -26,7 +26,8 @@ def encoder_config(config: ml_collections.ConfigDict) -> EncoderConfig:
                          use_conv_stn=bool(e.use_conv_stn),
                          input_size=int(config.data.image_size),
                          c5_kernel=int(e.get("c5_kernel", 3)),
-                         stn_loc_convs=int(e.get("stn_loc_convs", 2)))
+                         stn_loc_convs=int(e.get("stn_loc_convs", 2)),
+                         global_context=bool(e.get("global_context", False)))
 
 
 def _bins(config: ml_collections.ConfigDict) -> tuple[int, ...]:

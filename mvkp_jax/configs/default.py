@@ -87,6 +87,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # torchvision's "5x5" Inception branch is 3x3 (its weights need 3); the authors' is 5.
     c.model.encoder.c5_kernel = 3
     c.model.encoder.stn_loc_convs = 2  # the authors' affine predictor has 3 convs
+    # The head also sees the whole map's pooled context and each cell's position
+    # (``EncoderConfig.global_context``), to tell symmetric copies of a part apart.
+    c.model.encoder.global_context = False
     c.model.encoder.pretrained = ""  # torchvision googlenet state_dict exported as .npz
     c.model.correspondence = ml_collections.ConfigDict()
     c.model.correspondence.variant = "softmax"

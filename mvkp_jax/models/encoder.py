@@ -64,6 +64,11 @@ class EncoderConfig:
         there (so its converted weights need 3, the default); the authors' Caffe GoogLeNet
         uses 5 (the ``paper`` config, trained from scratch).
       stn_loc_convs: 1x1 convs of the conv-STN's affine predictor (2; the authors used 3).
+      global_context: the head also sees, at every cell, a summary of the whole map (a 1x1
+        conv of the features, ReLU, averaged over cells) and the cell's position in the
+        image ((x, y) in [-1, 1]). A local descriptor alone cannot tell the left front leg
+        from the right one; where it sits relative to the rest of the object can. Not in the
+        authors' network (False).
     """
 
     width: float = 0.25
@@ -74,6 +79,7 @@ class EncoderConfig:
     eps: float = NORM_EPS
     c5_kernel: int = 3
     stn_loc_convs: int = 2
+    global_context: bool = False
 
     def __post_init__(self) -> None:
         if self.c5_kernel not in (3, 5):
@@ -132,7 +138,12 @@ class DescriptorEncoder(nnx.Module):
         self.inception4a = Inception(self.inception3b.out_ch, *map(ch, _INCEPTION_4A),
                                      c5_kernel=k5, spatial_block=spatial, rngs=rngs)
         self.feature_dim = self.inception4a.out_ch
-        self.head = nnx.Conv(self.feature_dim, config.descriptor_dim, (1, 1), rngs=rngs)
+        head_in = self.feature_dim
+        if config.global_context:
+            context_dim = max(8, self.feature_dim // 4)
+            self.context = nnx.Conv(self.feature_dim, context_dim, (1, 1), rngs=rngs)
+            head_in += context_dim + 2
+        self.head = nnx.Conv(head_in, config.descriptor_dim, (1, 1), rngs=rngs)
 
     @staticmethod
     def output_size(input_size: int) -> int:
@@ -157,8 +168,21 @@ class DescriptorEncoder(nnx.Module):
         if name == "inception3b":
             return max_pool(self.inception3b(x, train=train), 3, 1, padding=1, ceil_mode=True)
         if name == "head":
+            if self.config.global_context:
+                x = self._with_context(x)
             return l2_normalize(self.head(x), self.config.eps)
         return getattr(self, name)(x, train=train)
+
+    def _with_context(self, x: jax.Array) -> jax.Array:
+        """(B, h, w, F) -> (B, h, w, F + C + 2): each cell with the map's pooled context
+        (C channels) and its (x, y) position, -1 at the first cell and 1 at the last."""
+        b, h, w, _ = x.shape
+        pooled = jnp.mean(jax.nn.relu(self.context(x)), axis=(1, 2), keepdims=True)
+        ys = jnp.linspace(-1.0, 1.0, h) if h > 1 else jnp.zeros((1,))
+        xs = jnp.linspace(-1.0, 1.0, w) if w > 1 else jnp.zeros((1,))
+        grid = jnp.stack(jnp.meshgrid(xs, ys, indexing="xy"), axis=-1).astype(x.dtype)
+        return jnp.concatenate([x, jnp.broadcast_to(pooled, (b, h, w, pooled.shape[-1])),
+                                jnp.broadcast_to(grid, (b, h, w, 2))], axis=-1)
 
     def layer_input(self, images: jax.Array, layer: str, *, train: bool = False) -> jax.Array:
         """The input of ``layer`` (an ``ENCODER_LAYERS`` name): the layers below it on
