@@ -158,6 +158,37 @@ def get_schema(category: str) -> KeypointSchema:
     return _SCHEMAS[category]
 
 
+def left_right_partners(points: ArrayLike, *, tolerance: float = 0.15) -> np.ndarray:
+    """Each keypoint's mirror copy across the object's plane of symmetry (z = 0 in the
+    template frame, where "left" is +z): the keypoint nearest to it with z negated, itself
+    for a point on the plane.
+
+    Args:
+      points: (N, 3) template keypoints, centred, bounding-box diagonal about 1.
+      tolerance: largest distance between a mirrored point and its partner (the shipped
+        sofa anchors' front arm corners sit 0.1 from their mirrored partners).
+    Returns:
+      (N,) int indices, an involution.
+    Raises:
+      ValueError: a point has no partner within ``tolerance`` (the keypoints are not
+        left-right symmetric), or two points claim one partner.
+    """
+    p = np.asarray(points, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3); got {p.shape}")
+    mirrored = p * np.array([1.0, 1.0, -1.0])
+    dist = np.linalg.norm(mirrored[:, None] - p[None], axis=-1)     # (N, N)
+    partners = np.argmin(dist, axis=1)
+    far = dist[np.arange(len(p)), partners] > tolerance
+    if far.any():
+        raise ValueError(f"keypoints {np.flatnonzero(far).tolist()} have no mirror copy within "
+                         f"{tolerance}: the keypoints are not left-right symmetric")
+    if not np.array_equal(partners[partners], np.arange(len(p))):
+        raise ValueError("mirror partners are not one-to-one: the keypoints are too close "
+                         "together for the tolerance")
+    return partners
+
+
 def _check_points(schema: KeypointSchema, points: ArrayLike, name: str = "points") -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim < 2 or p.shape[-2] != schema.num_keypoints:

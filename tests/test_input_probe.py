@@ -59,3 +59,43 @@ def test_time_to_accuracy_curve_by_hand(tmp_path):
     (tmp_path / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
     with pytest.raises(ValueError, match="no pose evaluation"):
         time_to_accuracy.accuracy_curve(tmp_path)
+
+
+def test_oracle_maps_share_each_map_with_its_mirror_copy():
+    """Keypoints 0 and 1 are mirror copies, 2 lies on the plane. Both of a pair visible: each
+    gets the mean of the two Gaussians; one visible: both get its Gaussian; the plane point
+    keeps its own map."""
+    kp = np.array([[[4.5, 8.5], [12.5, 8.5], [8.5, 4.5]]] * 2)
+    visible = np.array([[True, True, True], [False, True, False]])
+    plain = input_probe.oracle_maps(kp, np.ones((2, 3), bool), size=5, views=1)
+    shared = input_probe.oracle_maps(kp, visible, size=5, views=1,
+                                     partners=np.array([1, 0, 2]))
+    mean = 0.5 * (plain[0, ..., 0] + plain[0, ..., 1])
+    np.testing.assert_allclose(shared[0, ..., 0], mean, atol=1e-7)
+    np.testing.assert_allclose(shared[0, ..., 1], mean, atol=1e-7)
+    np.testing.assert_allclose(shared[0, ..., 2], plain[0, ..., 2], atol=1e-7)
+    np.testing.assert_allclose(shared[1, ..., 0], plain[1, ..., 1], atol=1e-7)
+    np.testing.assert_allclose(shared[1, ..., 1], plain[1, ..., 1], atol=1e-7)
+    assert not shared[1, ..., 2].any()
+
+
+def test_left_right_partners_agree_with_the_keypoint_names():
+    """Found from the shipped anchors' geometry; where the names say left or right, the
+    partner's name is the same with the side swapped."""
+    from mvkp_jax import templates
+    from mvkp_jax.keypoints import CATEGORIES, get_schema, left_right_partners
+
+    for category in CATEGORIES:
+        names = get_schema(category).names
+        partners = left_right_partners(templates.load_anchors(
+            templates.anchors_path(category), category))
+        np.testing.assert_array_equal(partners[partners], np.arange(len(names)))
+        for name, partner in zip(names, partners):
+            if "left" in name.split("_") or "right" in name.split("_"):
+                swapped = "_".join({"left": "right", "right": "left"}.get(t, t)
+                                   for t in name.split("_"))
+                assert names[partner] == swapped, (category, name, names[partner])
+    with pytest.raises(ValueError, match="not left-right symmetric"):
+        left_right_partners(np.array([[0.0, 0.0, 0.3], [0.2, 0.0, -0.1]]))
+    with pytest.raises(ValueError, match="shape"):
+        left_right_partners(np.zeros((3, 2)))

@@ -13,10 +13,17 @@ rate on one of:
 * ``oracle``: maps drawn from the training images' ground-truth 2D keypoints (a unit-mass
   Gaussian of ``--sigma`` cells at each visible keypoint, zero where it is hidden), the same
   for each of the m views, with no query branch: what the pose network would get from
-  perfect correspondences.
+  perfect correspondences;
+* ``oracle_no_visibility``: the same with every keypoint drawn, hidden ones too: positions
+  and identities, no occlusion;
+* ``oracle_left_right``: each keypoint's map shared with its mirror copy (the mean of the
+  two visible Gaussians, ``keypoints.left_right_partners``): a matcher that finds the part
+  and its occlusion but not which of the two copies it is, as stage 1 mostly does;
+* ``oracle_left_right_no_visibility``: both losses at once.
 
 Validation Acc_pi/6 and MedErr (and the same on 400 training images) are printed every
-``--every`` steps. A pose network that learns fast from the oracle input and slowly from its
+``--every`` steps; the last point also holds the validation error modes
+(``metrics.azimuth_error_modes``: the twin, the quarter and half turns). A pose network that learns fast from the oracle input and slowly from its
 own shows that the plateau is in the input, not in the network or its optimisation.
 """
 
@@ -38,13 +45,18 @@ from flax import nnx
 from mvkp_jax import atomic, losses, model_config
 from mvkp_jax.correspondence import DEFAULT_STRIDE
 from mvkp_jax.decoding import decode_angles
-from mvkp_jax.metrics import pose_errors_deg
+from mvkp_jax.keypoints import left_right_partners
+from mvkp_jax.metrics import azimuth_error_modes, pose_errors_deg
 
-INPUTS = ("oracle", "cached")
+# oracle input -> (keypoint visibility kept, left and right copies told apart)
+ORACLES = {"oracle": (True, True), "oracle_no_visibility": (False, True),
+           "oracle_left_right": (True, False), "oracle_left_right_no_visibility": (False, False)}
+INPUTS = (*ORACLES, "cached")
 
 
 def oracle_maps(keypoints: np.ndarray, visible: np.ndarray, *, size: int, views: int,
-                sigma: float = 1.0, stride: int = DEFAULT_STRIDE) -> np.ndarray:
+                sigma: float = 1.0, stride: int = DEFAULT_STRIDE,
+                partners: np.ndarray | None = None) -> np.ndarray:
     """Correspondence maps a perfect matcher would give.
 
     Args:
@@ -52,6 +64,8 @@ def oracle_maps(keypoints: np.ndarray, visible: np.ndarray, *, size: int, views:
       size: the maps' side (the encoder's output side); views: m, copies of the N maps.
       sigma: the Gaussian's standard deviation in feature cells.
       stride: pixels per feature cell.
+      partners: (N,) each keypoint's mirror copy; given, keypoint k and its partner both get
+        the mean of their visible maps (0 when neither is visible).
     Returns:
       (B, size, size, m * N) float32, channel ``view * N + k``; each visible keypoint's map
       sums to 1 (a Gaussian at its cell position (x - 0.5) / stride), a hidden one's is 0.
@@ -62,7 +76,11 @@ def oracle_maps(keypoints: np.ndarray, visible: np.ndarray, *, size: int, views:
     gy = np.exp(-(cells - (kp[..., 1, None] - 0.5) / stride) ** 2 / (2 * sigma ** 2))
     maps = gy[..., :, None] * gx[..., None, :]                       # (B, N, size, size)
     maps /= np.maximum(maps.sum((-2, -1), keepdims=True), 1e-12)
-    maps *= np.asarray(visible, bool)[..., None, None]
+    vis = np.asarray(visible, bool)
+    maps *= vis[..., None, None]
+    if partners is not None:
+        count = vis.astype(np.float64) + vis[:, partners]
+        maps = (maps + maps[:, partners]) / np.maximum(count, 1.0)[..., None, None]
     return np.tile(np.transpose(maps, (0, 2, 3, 1)), (1, 1, 1, views)).astype(np.float32)
 
 
@@ -78,10 +96,12 @@ def _train(forward_loss: Callable, predict: Callable, model: nnx.Module, train_x
     step_fn = make_train_step(graphdef=graphdef, tx=tx, loss_fn=forward_loss)
     logits = jax.jit(lambda st, x: predict(nnx.merge(graphdef, st.params, st.rest), x))
 
-    def score(x, angles):
-        pred = np.concatenate([np.asarray(decode_angles(logits(state, jnp.asarray(
+    def predict_angles(x):
+        return np.concatenate([np.asarray(decode_angles(logits(state, jnp.asarray(
             x[i:i + 100], jnp.float32)), bins)[0]) for i in range(0, len(x), 100)])
-        err = pose_errors_deg(pred, angles)
+
+    def score(x, angles):
+        err = pose_errors_deg(predict_angles(x), angles)
         return float(np.mean(err < 30.0)), float(np.median(err))
 
     rng, curve, start = np.random.default_rng(0), [], time.perf_counter()
@@ -97,6 +117,7 @@ def _train(forward_loss: Callable, predict: Callable, model: nnx.Module, train_x
                           "seconds": time.perf_counter() - start})
             print(f"{label} step {step}: val Acc_pi/6 {acc:.3f}, MedErr {med:.1f}, train "
                   f"Acc_pi/6 {fit:.3f}", file=sys.stderr, flush=True)
+    curve[-1]["val_error_modes"] = azimuth_error_modes(predict_angles(val[0]), val[1])
     return curve
 
 
@@ -107,6 +128,7 @@ def probe(workdir: str | Path, inputs: str, *, steps: int = 800, every: int = 20
     from mvkp_jax.inference import PoseEstimator
     from mvkp_jax.models.pose_model import CorrespondencePoseModel
     from mvkp_jax.models.pose_net import PoseNetwork
+    from mvkp_jax.shapes import template_instance
 
     if inputs not in INPUTS:
         raise ValueError(f"inputs must be one of {INPUTS}; got {inputs!r}")
@@ -119,10 +141,16 @@ def probe(workdir: str | Path, inputs: str, *, steps: int = 800, every: int = 20
                                      weights=tuple(config.pose.loss_weights))
     train, val = (sources.load_split(config, workdir, s) for s in ("train", "val"))
     mcfg = model_config.pose_model_config(config)
-    if inputs == "oracle":
+    if inputs in ORACLES:
+        keep_visibility, keep_sides = ORACLES[inputs]
+        partners = None if keep_sides else left_right_partners(
+            template_instance(config.category).keypoints)
+
         def to_maps(split):
-            return oracle_maps(split["keypoints"], split["keypoint_visible"],
-                               size=mcfg.map_size, views=mcfg.num_views, sigma=sigma)
+            visible = (split["keypoint_visible"] if keep_visibility
+                       else np.ones_like(split["keypoint_visible"]))
+            return oracle_maps(split["keypoints"], visible, size=mcfg.map_size,
+                               views=mcfg.num_views, sigma=sigma, partners=partners)
         train_x, val_x, train_angles = to_maps(train), to_maps(val), train["angles"]
         model = PoseNetwork(train_x.shape[-1], mcfg.encoder.descriptor_dim, mcfg.map_size,
                             bins_counts=mcfg.bins, width=mcfg.pose_width,
