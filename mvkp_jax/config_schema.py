@@ -86,6 +86,7 @@ OPTIONAL_FIELDS = ("data.num_pose_labels", "data.num_test_appearance", "data.num
                    "descriptor.schedule_kwargs", "descriptor.supervision",
                    "model.correspondence.resize_to", "model.encoder.c5_kernel",
                    "model.encoder.stn_loc_convs", "model.encoder.global_context",
+                   "descriptor.edge_classification_weight",
                    "pose.feature_cache",
                    "pose.feature_cache_copies", "pose.feature_cache_dtype",
                    "pose.schedule_kwargs")

@@ -27,7 +27,21 @@ def encoder_config(config: ml_collections.ConfigDict) -> EncoderConfig:
                          input_size=int(config.data.image_size),
                          c5_kernel=int(e.get("c5_kernel", 3)),
                          stn_loc_convs=int(e.get("stn_loc_convs", 2)),
-                         global_context=bool(e.get("global_context", False)))
+                         global_context=bool(e.get("global_context", False)),
+                         edge_classes=(len(get_schema(config.category).edges)
+                                       if edge_classification_weight(config) > 0 else 0))
+
+
+def edge_classification_weight(config: ml_collections.ConfigDict) -> float:
+    """``descriptor.edge_classification_weight`` (0 in configs older than the field), checked:
+    the auxiliary loss classifies the skeleton points, so it needs skeleton supervision."""
+    weight = float(config.descriptor.get("edge_classification_weight", 0.0))
+    if weight < 0:
+        raise ConfigError(f"descriptor.edge_classification_weight must be >= 0; got {weight}")
+    if weight > 0 and str(config.descriptor.get("supervision", "skeleton")) != "skeleton":
+        raise ConfigError("descriptor.edge_classification_weight > 0 classifies the skeleton "
+                          "points: it needs descriptor.supervision='skeleton'")
+    return weight
 
 
 def _bins(config: ml_collections.ConfigDict) -> tuple[int, ...]:

@@ -38,6 +38,7 @@ from mvkp_jax.errors import ConfigError
 from mvkp_jax.losses.pose import PoseLossFn
 from mvkp_jax.model_config import (
     baseline_config,
+    edge_classification_weight,
     encoder_config,
     finetune_encoder_from,
     pose_bins,
@@ -234,7 +235,8 @@ def descriptor_stage(config: ml_collections.ConfigDict) -> StageSpec:
     contrastive = losses.get_loss(config.descriptor.loss,
                                   **losses.loss_kwargs_from_config(config.descriptor))
     loss_fn = stage1.make_descriptor_loss_fn(contrastive, stride=DescriptorEncoder.stride,
-                                             augment=_augment(config), warp=_warp(config))
+                                             augment=_augment(config), warp=_warp(config),
+                                             edge_weight=edge_classification_weight(config))
     return StageSpec(name="descriptor", section="descriptor", model=model, loss_fn=loss_fn,
                      batch_fn=_descriptor_batches, eval_fn=_descriptor_eval)
 

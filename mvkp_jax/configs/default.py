@@ -156,6 +156,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # on ``quick``, 5 stage-1 seeds: held-out styles' PCK@8 -0.006 [-0.016, +0.004]
     # (docs/experiments/2026-12-23-stage1-levers.md).
     c.descriptor.warp = ml_collections.ConfigDict(WARP_DEFAULTS)
+    # > 0: add this multiple of an auxiliary loss that classifies each skeleton point's
+    # descriptor by the edge it lies on (``train.descriptor.edge_classification_loss``).
+    c.descriptor.edge_classification_weight = 0.0  # 0: off
     c.descriptor.eval_every = 500
     c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
 

@@ -69,6 +69,9 @@ class EncoderConfig:
         image ((x, y) in [-1, 1]). A local descriptor alone cannot tell the left front leg
         from the right one; where it sits relative to the rest of the object can. Not in the
         authors' network (False).
+      edge_classes: > 0 adds ``edge_head``, a linear map from a descriptor to the logits of
+        the skeleton edge it lies on, for stage 1's auxiliary loss
+        (``train.descriptor.edge_classification_loss``); inference does not use it. 0: none.
     """
 
     width: float = 0.25
@@ -80,6 +83,7 @@ class EncoderConfig:
     c5_kernel: int = 3
     stn_loc_convs: int = 2
     global_context: bool = False
+    edge_classes: int = 0
 
     def __post_init__(self) -> None:
         if self.c5_kernel not in (3, 5):
@@ -89,6 +93,8 @@ class EncoderConfig:
             raise ValueError(f"width must be > 0, got {self.width}")
         if self.descriptor_dim < 1:
             raise ValueError(f"descriptor_dim must be >= 1, got {self.descriptor_dim}")
+        if self.edge_classes < 0:
+            raise ValueError(f"edge_classes must be >= 0, got {self.edge_classes}")
         if self.input_norm not in ("inception", "imagenet"):
             raise ValueError(f"input_norm must be 'inception' or 'imagenet', got "
                              f"{self.input_norm!r}")
@@ -144,6 +150,8 @@ class DescriptorEncoder(nnx.Module):
             self.context = nnx.Conv(self.feature_dim, context_dim, (1, 1), rngs=rngs)
             head_in += context_dim + 2
         self.head = nnx.Conv(head_in, config.descriptor_dim, (1, 1), rngs=rngs)
+        if config.edge_classes:
+            self.edge_head = nnx.Linear(config.descriptor_dim, config.edge_classes, rngs=rngs)
 
     @staticmethod
     def output_size(input_size: int) -> int:
