@@ -37,6 +37,8 @@ def test_probe_trains_on_oracle_maps_and_refuses_a_missing_cache(smoke_trained):
         input_probe.probe(smoke_trained.workdir, "cached", steps=1)
     with pytest.raises(ValueError, match="inputs must be one of"):
         input_probe.probe(smoke_trained.workdir, "bogus")
+    with pytest.raises(ValueError, match="temperature"):
+        input_probe.probe(smoke_trained.workdir, "oracle", temperature=0.1)
 
 
 def test_time_to_accuracy_curve_by_hand(tmp_path):

@@ -29,6 +29,7 @@ own shows that the plateau is in the input, not in the network or its optimisati
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import json
 import sys
@@ -122,8 +123,10 @@ def _train(forward_loss: Callable, predict: Callable, model: nnx.Module, train_x
 
 
 def probe(workdir: str | Path, inputs: str, *, steps: int = 800, every: int = 200,
-          sigma: float = 1.0, learning_rate: float = 1e-3) -> list[dict]:
-    """The validation curve of the workdir's pose network trained on ``inputs``."""
+          sigma: float = 1.0, learning_rate: float = 1e-3,
+          temperature: float | None = None) -> list[dict]:
+    """The validation curve of the workdir's pose network trained on ``inputs``;
+    ``temperature`` replaces the config's correspondence softmax temperature (``cached``)."""
     from mvkp_jax.data import sources
     from mvkp_jax.inference import PoseEstimator
     from mvkp_jax.models.pose_model import CorrespondencePoseModel
@@ -132,6 +135,9 @@ def probe(workdir: str | Path, inputs: str, *, steps: int = 800, every: int = 20
 
     if inputs not in INPUTS:
         raise ValueError(f"inputs must be one of {INPUTS}; got {inputs!r}")
+    if temperature is not None and (inputs != "cached" or not temperature > 0):
+        raise ValueError(f"temperature (> 0) sets the cached input's maps; got {temperature} "
+                         f"for {inputs!r}")
     estimator = PoseEstimator.from_checkpoint(workdir)
     config, template_desc = estimator.config, estimator.template_desc
     if template_desc is None:
@@ -141,6 +147,8 @@ def probe(workdir: str | Path, inputs: str, *, steps: int = 800, every: int = 20
                                      weights=tuple(config.pose.loss_weights))
     train, val = (sources.load_split(config, workdir, s) for s in ("train", "val"))
     mcfg = model_config.pose_model_config(config)
+    if temperature is not None:
+        mcfg = dataclasses.replace(mcfg, temperature=float(temperature))
     if inputs in ORACLES:
         keep_visibility, keep_sides = ORACLES[inputs]
         partners = None if keep_sides else left_right_partners(
@@ -196,6 +204,9 @@ def _define_flags() -> dict[str, flags.FlagHolder]:
         "steps": flags.DEFINE_integer("steps", 800, "Training steps per input.", lower_bound=1),
         "every": flags.DEFINE_integer("every", 200, "Steps between scores.", lower_bound=1),
         "sigma": flags.DEFINE_float("sigma", 1.0, "Oracle Gaussian width in feature cells."),
+        "temperature": flags.DEFINE_float("temperature", None, "The cached input's "
+                                          "correspondence softmax temperature (default: the "
+                                          "workdir config's)."),
         "output": flags.DEFINE_string("output", "input_probe.json",
                                       "JSON to write (not replaced)."),
     }
@@ -213,9 +224,11 @@ def main(argv, f: dict[str, flags.FlagHolder]):
     if output.exists():
         raise app.UsageError(f"{output} exists: give another --output")
     curves = {i: probe(f["workdir"].value, i, steps=f["steps"].value, every=f["every"].value,
-                       sigma=f["sigma"].value) for i in f["inputs"].value}
+                       sigma=f["sigma"].value, temperature=f["temperature"].value)
+              for i in f["inputs"].value}
     atomic.write_json(output, {"workdir": str(f["workdir"].value), "steps": f["steps"].value,
-                               "curves": curves}, indent=2)
+                               "temperature": f["temperature"].value, "curves": curves},
+                      indent=2)
     print(json.dumps({i: c[-1] for i, c in curves.items()}, indent=2))
 
 
