@@ -17,4 +17,7 @@ def get_config():
     c.name = "pretrained"
     c.descriptor.steps = 2400
     c.pose.eval_every = 250
+    # The shipped models were trained before the demo adopted the edge classification: off,
+    # so that ``make pretrained`` still reproduces them.
+    c.descriptor.edge_classification_weight = 0.0
     return c

@@ -1,16 +1,16 @@
 """The demo (``make demo``): the whole method (both stages, m = 3 views, correspondence maps)
 on chair within 15 minutes on 2 CPU cores: 64 px, 3,000 training images, 800 descriptor
-steps, 2,000 pose steps with the encoder frozen on cached descriptor maps (4 copies), the
-training and test-time flips.
+steps with the auxiliary edge classification (weight 0.2), 2,000 pose steps with the encoder
+frozen on cached descriptor maps (4 copies), the training and test-time flips.
 
-Today (seed 0, docs/experiments/2026-12-23-warmup-demo-scale.md): in-family test Acc_pi/6 0.401
-[0.363, 0.439] over 125 objects (1,000 images), MedErr 50.7; held-out styles 0.253 (0.632 of
-in-family, 0.791 up to symmetry); stage-1 PCK@8 px 0.322 [0.308, 0.335]; 13 min 32 s on a fresh
-checkout, venv included. Issue #14's accuracy target (Acc_pi/6 >= 0.5, MedErr <= 30) is not
-met; its confidence targets are (ECE 0.026, the most confident half +0.111 over all, on the
-1,000-image split of docs/experiments/2026-12-21-demo-larger-test-sets.md). The levers tried at this
-budget, none adopted, are in docs/experiments/2026-12-20-demo-levers.md and
-docs/experiments/2026-12-21-demo-finetuned-stage2.md.
+Today, on the demo's data with validation every 250 steps, 3 seeds
+(docs/experiments/2026-12-24-stage1-optimisation-edge-classification.md): in-family test
+Acc_pi/6 0.441 (0.443, 0.423, 0.457; 1,000 images of 125 objects), +0.068 [+0.018, +0.122]
+over the same recipe without the edge classification. A fresh ``make demo`` has not been
+timed with it; without it, it took 13 min 32 s on a fresh checkout, venv included, and the
+edge head costs 1.002x the stage-1 step time. Issue #14's accuracy target (Acc_pi/6 >= 0.5,
+MedErr <= 30) is not met. The levers tried at this budget are indexed in
+docs/experiments/README.md.
 """
 
 from mvkp_jax.configs import default
@@ -30,6 +30,7 @@ def get_config():
     c.data.num_test_appearance = 300
     c.data.num_template_renders = 300
     c.descriptor.steps = 800
+    c.descriptor.edge_classification_weight = 0.2
     c.descriptor.eval_every = 0
     c.pose.finetune_encoder = False
     c.pose.feature_cache_copies = 4
