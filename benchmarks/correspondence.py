@@ -1,27 +1,28 @@
 """Correspondence maps (mvK): jitted JAX vs NumPy vs PyTorch CPU eager, and the GEMM floor.
 
-    python -m benchmarks.correspondence [--quick]
+    python -m benchmarks.correspondence [--quick] [--shapes=8x56x64,16x28x64]
 
-For every case (B in {1, 8} x map {28, 56} x d in {64, 128}, m = 3 views, N = 10 keypoints,
-template descriptors given) it times the public ``correspondence_maps`` under ``jax.jit``
-(compile time separately: first call of a fresh jit), the NumPy peer and the PyTorch peer (run
-in ``.venv-torch``, timing itself on the same inputs), checks all three agree to 1e-5, and
-derives the arithmetic floor = GEMM FLOPs / float32 GEMM rate measured in the same run. The
-machine is shared and noisy, so the whole measurement is repeated ``--rounds`` times (each
-round: every JAX case, then the torch peer on the same cases), and each implementation reports
-the median over rounds of its per-round medians; ``jax_over_torch`` is the median of the
-per-round ratios, and the load average is recorded at the start and the end.
-``--sync-dispatch`` sets ``jax_cpu_enable_async_dispatch=False`` first (the CPU client then
-runs each call on the calling thread; see RESULTS.md). It also records the bfloat16-input
-precision sweep (time and map error against float64) and the softmax-temperature sweep that
-chose ``DEFAULT_TEMPERATURE``. Writes ``--output`` (default
-``runs/benchmarks/correspondence.json``; ``--record``: also the tracked
-``benchmarks/results/correspondence.json``).
+For every case (``--shapes``, batch x map side x d; by default B in {1, 8} x map {28, 56} x d
+in {64, 128}; m = 3 views, N = 10 keypoints, template descriptors given) it times the public
+``correspondence_maps`` under ``jax.jit`` (compile time separately: first call of a fresh jit),
+the NumPy peer and the PyTorch peer (run in ``.venv-torch``, timing itself on the same inputs;
+``--no_torch`` skips it), checks all three agree to 1e-5, and derives the arithmetic floor =
+GEMM FLOPs / float32 GEMM rate measured in the same run. The machine is shared and noisy, so
+the whole measurement is repeated ``--rounds`` times (each round: every JAX case, then the
+torch peer on the same cases), and each implementation reports the median over rounds of its
+per-round medians; ``jax_over_torch`` is the median of the per-round ratios, and the load
+average is recorded at the start and the end. ``--sync_dispatch`` sets
+``jax_cpu_enable_async_dispatch=False`` first (the CPU client then runs each call on the
+calling thread; see RESULTS.md). It also records the bfloat16-input precision sweep
+(``--precision_shapes``: time and map error against float64), the time split of one small
+call (B=1 28x28 d=64) and the softmax-temperature sweep that chose ``DEFAULT_TEMPERATURE``.
+Writes ``--output`` (default ``runs/benchmarks/correspondence.json``; ``--record``: also the
+tracked ``benchmarks/results/correspondence.json``). The hyphenated spellings of the recorded
+commands (``--sync-dispatch``) still work.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import os
 import time
@@ -31,10 +32,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import app, flags
 
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
 from benchmarks.harness import (
-    add_output_arguments,
-    check_outputs,
     format_table,
     median_us,
     median_wall_cpu_us,
@@ -43,9 +45,14 @@ from benchmarks.harness import (
 )
 from benchmarks.peers.correspondence_numpy import correspondence_maps_numpy
 from benchmarks.peers.subprocess_peer import run_torch_script, torch_python
+from mvkp_jax import cli
 from mvkp_jax import correspondence as corr
 
 M_VIEWS, N_KEYPOINTS = 3, 10
+SHAPE_DIMS = ("batch", "side", "d")
+SHAPES = ",".join(f"{b}x{s}x{d}" for b in (1, 8) for s in (28, 56) for d in (64, 128))
+PRECISION_SHAPES = "1x28x64,1x56x128,8x56x128"
+BREAKDOWN_SHAPE = (1, 28, 64)   # its result key, breakdown_b1_28_d64, names it
 # Longer than OpenBLAS's busy-wait after a call (2^28 cycles by default, ~0.1 s).
 BLAS_SPIN_PAUSE_S = 0.5
 TORCH_SCRIPT = Path(__file__).resolve().parent / "peers" / "correspondence_torch.py"
@@ -205,22 +212,32 @@ def temperature_sweep(size: int = 56, d: int = 128, smooth: float = 2.0) -> list
     return rows
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repeats (< 60 s)")
-    parser.add_argument("--rounds", type=int, default=None,
-                        help="repeat everything (interleaved), report medians")
-    parser.add_argument("--no-torch", action="store_true")
-    parser.add_argument("--sync-dispatch", action="store_true",
-                        help="jax_cpu_enable_async_dispatch=False (calls run on this thread)")
-    parser.add_argument("--no-precision", action="store_true",
-                        help="skip the bfloat16 precision sweep")
-    add_output_arguments(parser, "correspondence")
-    args = parser.parse_args()
-    try:
-        check_outputs("correspondence", args.output, args.record)
-    except ValueError as err:
-        parser.error(str(err))
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_bool("quick", False, "Fewer repeats (< 60 s).", flag_values=fv)
+    flags.DEFINE_integer("rounds", None, "Repeat everything (interleaved), report medians "
+                         "(default 2 with --quick, else 5).", flag_values=fv)
+    flags.DEFINE_bool("no_torch", False, "Skip the PyTorch peer.", flag_values=fv)
+    flags.DEFINE_bool("sync_dispatch", False, "jax_cpu_enable_async_dispatch=False (calls run "
+                      "on this thread).", flag_values=fv)
+    flags.DEFINE_bool("no_precision", False, "Skip the bfloat16 precision sweep.",
+                      flag_values=fv)
+    bench_flags.define_shapes("shapes", SHAPES, "The cases: batch x map side x descriptor dim d.",
+                          SHAPE_DIMS, fv)
+    bench_flags.define_shapes("precision_shapes", PRECISION_SHAPES, "The cases of the bfloat16 "
+                          "precision sweep: batch x map side x d.", SHAPE_DIMS, fv)
+    bench_flags.define_output_flags("correspondence", fv)
+    bench_flags.define_old_spellings(fv, "no_torch", "sync_dispatch", "no_precision")
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    args = flags.FLAGS
+    check_outputs("correspondence", args.output, args.record)
     if args.sync_dispatch:   # before the CPU client exists (nothing has run on it yet)
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     load_start = os.getloadavg()
@@ -229,7 +246,7 @@ def main() -> None:
     # The cores this process may run on (``taskset`` narrows them); torch gets as many threads.
     threads = len(os.sched_getaffinity(0))
     temperature = corr.DEFAULT_TEMPERATURE
-    cases = [(b, s, d) for b in (1, 8) for s in (28, 56) for d in (64, 128)]
+    cases = list(args.shapes)
     inputs = [make_inputs(*c, seed=k) for k, c in enumerate(cases)]
     use_torch = not args.no_torch and torch_python() is not None
     # As in benchmarks/train_step.py: torch's OpenMP threads spin at barriers, which on a shared
@@ -303,12 +320,15 @@ def main() -> None:
           f"async dispatch {not args.sync_dispatch}, load {load_start} -> {os.getloadavg()}")
     precision = []
     if not args.no_precision:
-        sel = [k for k, c in enumerate(cases) if c in ((1, 28, 64), (1, 56, 128), (8, 56, 128))]
-        precision = precision_sweep([inputs[k] for k in sel], [cases[k] for k in sel],
-                                    temperature, rounds, **timing)
+        chosen = list(args.precision_shapes)
+        precision = precision_sweep([inputs[cases.index(c)] if c in cases else
+                                     make_inputs(*c, seed=len(cases) + k)
+                                     for k, c in enumerate(chosen)],
+                                    chosen, temperature, rounds, **timing)
         print(format_table(precision))
-    small = cases.index((1, 28, 64))
-    split = breakdown(*inputs[small], temperature, max(rounds, 3),
+    small = (inputs[cases.index(BREAKDOWN_SHAPE)] if BREAKDOWN_SHAPE in cases
+             else make_inputs(*BREAKDOWN_SHAPE, seed=len(cases)))
+    split = breakdown(*small, temperature, max(rounds, 3),
                       **{**timing, "repeat": max(timing["repeat"], 100)})
     print("B=1 28x28 d=64 breakdown (wall / CPU us): " + ", ".join(
         f"{k}: {split[k + '_us']:.0f} / {split[k + '_cpu_us']:.0f}"
@@ -332,4 +352,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    define_flags()
+    cli.run(main)

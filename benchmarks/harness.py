@@ -4,11 +4,13 @@ Benchmarks are not tests: they print a table and write ``--output`` (default
 ``runs/benchmarks/<name>.json``) as ``{"benchmark": <name>, "machine": {...}, "rows": [{"case":
 ..., "<impl>_us": ..., ...}]}``. The tracked ``benchmarks/results/<name>.json`` changes only
 with ``--record``. Quote ratios, not absolute times: these machines are noisy.
+
+It imports the standard library only, since the PyTorch peers import it in
+``.venv-torch``; the benchmarks' flags are in ``benchmarks.bench_flags``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -27,14 +29,6 @@ class OutputError(ValueError):
 
 def default_output(name: str) -> Path:
     return OUTPUT_DIR / f"{name}.json"
-
-
-def add_output_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    """``--output`` and ``--record`` for an argparse benchmark."""
-    parser.add_argument("--output", type=Path, default=default_output(name),
-                        help=f"result JSON (default: {default_output(name)})")
-    parser.add_argument("--record", action="store_true",
-                        help=f"also write the tracked benchmarks/results/{name}.json")
 
 
 def output_paths(name: str, output: str | os.PathLike, record: bool, *,

@@ -1,6 +1,6 @@
 """Inference latency of ``PoseEstimator``: cached template descriptors vs recomputing them.
 
-    python -m benchmarks.inference [--quick]
+    python -m benchmarks.inference [--quick] [--shapes=1x3x96,8x3x96]
 
 The estimator is built without training (random init, CPU preset widths) from
 ``CorrespondencePoseModel(pose_model_config(config))`` and template views rendered by
@@ -12,17 +12,19 @@ The estimator is built without training (random init, CPU preset widths) from
   (encoder on query + m templates, maps, pose network): the fair recompute baseline;
 * ``uncached_project``: ``PoseEstimator.logits_uncached`` as it is.
 
-Cases: batch 1 and 8 at m = 3, 96 px; m = 1..7 (batch 1, 96 px); input 96..224 px (batch 1,
-m = 3). Rows {case, cached_us, uncached_us, speedup, per_image_ms, images_per_s, ...}.
-Writes ``--output`` (default ``runs/benchmarks/inference.json``) and the plot beside it
-(``.png``); ``--record``: also the tracked ``benchmarks/results/inference.json`` and ``.png``.
+Cases (``--shapes``, batch x m x input size): batch 1 and 8 at m = 3, 96 px (``--quick``:
+these only); m = 1..7 (batch 1, 96 px); input 96..224 px (batch 1, m = 3). Rows {case, group,
+cached_us, uncached_us, speedup, per_image_ms, images_per_s, ...}; the targets are those of
+B=1 m=3 96px (None when it is not among the cases). Writes ``--output`` (default
+``runs/benchmarks/inference.json``) and, without ``--quick``, the plot beside it (``.png``);
+``--record``: also the tracked ``benchmarks/results/inference.json`` and ``.png``.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,11 +33,12 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from absl import app, flags
 from flax import nnx
 
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
 from benchmarks.harness import (
-    add_output_arguments,
-    check_outputs,
     format_table,
     median_us,
     median_wall_cpu_us,
@@ -43,7 +46,7 @@ from benchmarks.harness import (
     write_results,
 )
 from mvkp_jax.configs import default as default_config
-from mvkp_jax import runtime
+from mvkp_jax import cli, runtime
 from mvkp_jax.data.clean_renders import render_template_views
 from mvkp_jax.inference import PoseEstimator
 from mvkp_jax.model_config import pose_model_config
@@ -52,6 +55,7 @@ from mvkp_jax.models.pose_model import CorrespondencePoseModel
 
 # The authors' released PyTorch pose network alone, per image, on this machine (the issue).
 AUTHORS_POSE_NET_MS = 2260.0
+REFERENCE_CASE = (1, 3, 96)   # batch, m, size of the targets
 
 
 def make_config(num_views: int, image_size: int) -> ml_collections.ConfigDict:
@@ -178,13 +182,27 @@ def make_row(case: str, group: str, batch: int, num_views: int, image_size: int,
     return row
 
 
-def case_list(quick: bool) -> list[tuple[str, int, int, int]]:
-    """(group, batch, m, image size) of every case, without duplicates."""
-    cases = [("batch", 1, 3, 96), ("batch", 8, 3, 96)]
-    if not quick:
-        cases += [("views", 1, m, 96) for m in range(1, 8) if m != 3]
-        cases += [("size", 1, 3, s) for s in (128, 160, 192, 224)]
-    return cases
+def case_group(batch: int, num_views: int, image_size: int) -> str:
+    """The row's group: what the case varies from B=1 m=3 96px ("other": more than one)."""
+    if (num_views, image_size) == (3, 96):
+        return "batch"
+    if batch == 1 and image_size == 96:
+        return "views"
+    if batch == 1 and num_views == 3:
+        return "size"
+    return "other"
+
+
+def case_list(quick: bool, shapes: Sequence[tuple[int, int, int]] | None = None
+              ) -> list[tuple[str, int, int, int]]:
+    """(group, batch, m, image size) of every case: of ``shapes`` (batch, m, size) when
+    given, else the default ones, without duplicates."""
+    if shapes is None:
+        shapes = [(1, 3, 96), (8, 3, 96)]
+        if not quick:
+            shapes += [(1, m, 96) for m in range(1, 8) if m != 3]
+            shapes += [(1, 3, s) for s in (128, 160, 192, 224)]
+    return [(case_group(*shape), *shape) for shape in shapes]
 
 
 def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
@@ -217,46 +235,42 @@ def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="batch 1 and 8 at m = 3, 96 px only (< 90 s)")
-    parser.add_argument("--no-project-uncached", action="store_true",
-                        help="skip PoseEstimator.logits_uncached (it re-traces every call)")
-    parser.add_argument("--rounds", type=int, default=None,
-                        help="interleaved timing rounds per case (default 3 quick, 5 full)")
-    add_output_arguments(parser, "inference")
-    args = parser.parse_args(argv)
-    try:
-        check_outputs("inference", args.output, args.record, suffixes=(".json", ".png"))
-    except ValueError as err:
-        parser.error(str(err))
-    parser_rounds = args.rounds
-    args.timing = {"warmup": 2, "repeat": 10} if args.quick else {"warmup": 3, "repeat": 30}
-    args.rounds = parser_rounds or (3 if args.quick else 5)
-    return args
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_bool("quick", False, "Batch 1 and 8 at m = 3, 96 px only (< 90 s).",
+                      flag_values=fv)
+    flags.DEFINE_bool("no_project_uncached", False, "Skip PoseEstimator.logits_uncached (it "
+                      "re-traces every call).", flag_values=fv)
+    flags.DEFINE_integer("rounds", None, "Interleaved timing rounds per case (default 3 with "
+                         "--quick, else 5).", flag_values=fv)
+    bench_flags.define_shapes("shapes", None, "The cases: batch x template views m x input size "
+                          "(default: those of the module docstring).",
+                          ("batch", "m", "size"), fv, example="1x3x96")
+    bench_flags.define_output_flags("inference", fv)
+    bench_flags.define_old_spellings(fv, "no_project_uncached")
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
-    runtime.enable_compilation_cache()
-    load_start = os.getloadavg()
-    rows = []
-    estimators: dict[tuple[int, int], tuple[PoseEstimator, dict]] = {}
-    for group, batch, m, size in case_list(args.quick):
-        if (m, size) not in estimators:
-            estimators = {(m, size): build_estimator(make_config(m, size))}   # keep one alive
-        estimator, templates = estimators[m, size]
-        t = time_case(estimator, templates, batch,
-                      project_uncached=not args.no_project_uncached, rounds=args.rounds,
-                      **args.timing)
-        rows.append(make_row(f"B={batch} m={m} {size}px", group, batch, m, size, t))
-        print(format_table(rows[-1:]), flush=True)
-    print(format_table(rows))
-    ref = next(r for r in rows if (r["batch"], r["m"], r["image_size"]) == (1, 3, 96))
-    targets = {"speedup_m3_b1": ref["speedup"], "speedup_target": 3.0,
-               "latency_b1_ms": ref["per_image_ms"], "latency_target_ms": 10.0,
-               "authors_pose_net_ms": AUTHORS_POSE_NET_MS}
+def options(fv: flags.FlagValues) -> types.SimpleNamespace:
+    """What ``main`` runs, from the parsed flags; refuses (``app.UsageError``) an output it
+    would not write and a case too small to build."""
+    check_outputs("inference", fv.output, fv.record, suffixes=(".json", ".png"))
+    cases = case_list(fv.quick, fv.shapes)
+    for _, _, m, size in cases:
+        try:
+            make_config(m, size)
+        except ValueError as err:
+            raise app.UsageError(f"--shapes: {err}") from err
+    return types.SimpleNamespace(
+        quick=fv.quick, project_uncached=not fv.no_project_uncached, cases=cases,
+        timing={"warmup": 2, "repeat": 10} if fv.quick else {"warmup": 3, "repeat": 30},
+        rounds=fv.rounds or (3 if fv.quick else 5), output=fv.output, record=fv.record)
+
+
+def print_targets(ref: dict[str, Any]) -> None:
+    """The B=1 m=3 96px row against the issue's targets."""
     print(f"m=3 batch 1: cached {ref['per_image_ms']:.1f} ms/image (target <= 10), "
           f"{ref['speedup']:.2f}x faster than recomputing (target >= 3); the authors' PyTorch "
           f"pose network alone: {AUTHORS_POSE_NET_MS:.0f} ms")
@@ -265,6 +279,32 @@ def main(argv: Sequence[str] | None = None) -> None:
           f"{ref['cached_over_reference']:.2f} (process CPU time: "
           f"{ref['cached_over_reference_cpu']:.2f}; cached speedup in CPU time "
           f"{ref['speedup_cpu']:.2f}x)")
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    args = options(flags.FLAGS)
+    runtime.enable_compilation_cache()
+    load_start = os.getloadavg()
+    rows = []
+    estimators: dict[tuple[int, int], tuple[PoseEstimator, dict]] = {}
+    for group, batch, m, size in args.cases:
+        if (m, size) not in estimators:
+            estimators = {(m, size): build_estimator(make_config(m, size))}   # keep one alive
+        estimator, templates = estimators[m, size]
+        t = time_case(estimator, templates, batch, project_uncached=args.project_uncached,
+                      rounds=args.rounds, **args.timing)
+        rows.append(make_row(f"B={batch} m={m} {size}px", group, batch, m, size, t))
+        print(format_table(rows[-1:]), flush=True)
+    print(format_table(rows))
+    ref = next((r for r in rows if (r["batch"], r["m"], r["image_size"]) == REFERENCE_CASE),
+               None)
+    targets = {"speedup_m3_b1": None if ref is None else ref["speedup"], "speedup_target": 3.0,
+               "latency_b1_ms": None if ref is None else ref["per_image_ms"],
+               "latency_target_ms": 10.0, "authors_pose_net_ms": AUTHORS_POSE_NET_MS}
+    if ref is not None:
+        print_targets(ref)
     paths = write_results("inference", rows, extra={
         "timing": args.timing, "rounds": args.rounds, "targets": targets,
         "threads": len(os.sched_getaffinity(0)), "load_average_start": load_start,
@@ -277,4 +317,5 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    define_flags()
+    cli.run(main)

@@ -1,7 +1,7 @@
 """End-to-end speed of the synthetic set writer: mesh building, rendering, backgrounds,
 cropping and PNG writing, in images per second.
 
-  python -m benchmarks.make_data [--quick] [--category chair] [--size 224]
+  python -m benchmarks.make_data [--quick] [--category=chair] [--size=224]
 
 The full run writes a 5,000-image set (the size the brief asks to take minutes); --quick
 writes 300 images and extrapolates.
@@ -16,14 +16,22 @@ from pathlib import Path
 
 from absl import app, flags
 
-from benchmarks.harness import check_outputs, default_output, format_table, write_results
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
+from benchmarks.harness import format_table, write_results
+from mvkp_jax import cli
 from mvkp_jax.data import synthetic
 
-QUICK = flags.DEFINE_bool("quick", False, "300 images instead of 5,000")
-CATEGORY = flags.DEFINE_string("category", "chair", "class to generate")
-SIZE = flags.DEFINE_integer("size", 224, "image size in pixels")
-OUTPUT = flags.DEFINE_string("output", str(default_output("make_data")), "result JSON")
-RECORD = flags.DEFINE_bool("record", False, "also write the tracked benchmarks/results/make_data.json")
+
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_bool("quick", False, "300 images instead of 5,000.", flag_values=fv)
+    flags.DEFINE_string("category", "chair", "Class to generate.", flag_values=fv)
+    flags.DEFINE_integer("size", 224, "Image size in pixels.", lower_bound=1, flag_values=fv)
+    bench_flags.define_output_flags("make_data", fv)
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
 
 
 def time_generation(category: str, num_images: int, size: int) -> dict:
@@ -45,19 +53,18 @@ def time_generation(category: str, num_images: int, size: int) -> dict:
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:
-        check_outputs("make_data", OUTPUT.value, RECORD.value)
-    except ValueError as err:
-        raise app.UsageError(str(err)) from err
-    n = 300 if QUICK.value else 5000
-    rows = [time_generation(CATEGORY.value, n, SIZE.value)]
+    args = flags.FLAGS
+    check_outputs("make_data", args.output, args.record)
+    n = 300 if args.quick else 5000
+    rows = [time_generation(args.category, n, args.size)]
     print(format_table(rows))
-    extra = {"quick": QUICK.value,
+    extra = {"quick": args.quick,
              "views_per_instance": synthetic.SceneConfig.views_per_instance}
-    for path in write_results("make_data", rows, extra=extra, output=OUTPUT.value,
-                              record=RECORD.value):
+    for path in write_results("make_data", rows, extra=extra, output=args.output,
+                              record=args.record):
         print(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    define_flags()
+    cli.run(main)

@@ -1,15 +1,15 @@
 """Offscreen rendering throughput: colour + depth renders/s and ``render_view`` views/s.
 
-    python -m benchmarks.render [--quick] [--size 224]
+    python -m benchmarks.render [--quick] [--size=224]
 
 Cases (all at ``--size`` square, one reused EGL context, random views of
 ``render.sample_random_views``): an icosphere and a chair-like box mesh of ~20k faces each,
 exact single-sample depth (the default) against pyrender's 4x MSAA, the mesh converted on
 every call (no cache) against the cached conversion, and ``render_view`` (render + alpha-box
 crop + sparse/dense keypoint projection and depth visibility), also on the project's
-procedural chair and sofa templates (``shapes``: 10^2-10^3 faces, the meshes actually rendered). Writes
-``--output`` (default ``runs/benchmarks/render.json``; ``--record``: also the tracked
-``benchmarks/results/render.json``). Target: >= 200 colour + depth renders/s.
+procedural chair and sofa templates (``shapes``: 10^2-10^3 faces, the meshes actually
+rendered). Writes ``--output`` (default ``runs/benchmarks/render.json``; ``--record``: also
+the tracked ``benchmarks/results/render.json``). Target: >= 200 colour + depth renders/s.
 """
 
 from __future__ import annotations
@@ -21,21 +21,27 @@ import pyrender
 import trimesh
 from absl import app, flags
 
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
 from benchmarks.harness import (
-    check_outputs,
-    default_output,
     format_table,
     median_us,
     write_results,
 )
-from mvkp_jax import keypoints, render, shapes
+from mvkp_jax import cli, keypoints, render, shapes
 
-FLAGS = flags.DEFINE_bool("quick", False, "fewer repeats (< 30 s)")
-ROUNDS = flags.DEFINE_integer("rounds", None, "interleaved rounds, best median kept "
-                              "(default 1 with --quick, else 5)")
-SIZE = flags.DEFINE_integer("size", 224, "square image size in pixels")
-OUTPUT = flags.DEFINE_string("output", str(default_output("render")), "result JSON")
-RECORD = flags.DEFINE_bool("record", False, "also write the tracked benchmarks/results/render.json")
+
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_bool("quick", False, "Fewer repeats (< 30 s).", flag_values=fv)
+    flags.DEFINE_integer("rounds", None, "Interleaved rounds, best median kept (default 1 "
+                         "with --quick, else 5).", flag_values=fv)
+    flags.DEFINE_integer("size", 224, "Square image size in pixels.", lower_bound=1,
+                         flag_values=fv)
+    bench_flags.define_output_flags("render", fv)
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
 
 
 def chair_mesh(subdivisions: int = 4) -> tuple[trimesh.Trimesh, np.ndarray]:
@@ -59,14 +65,13 @@ def chair_mesh(subdivisions: int = 4) -> tuple[trimesh.Trimesh, np.ndarray]:
 
 
 def main(argv: list[str]) -> None:
-    del argv
-    try:
-        check_outputs("render", OUTPUT.value, RECORD.value)
-    except ValueError as err:
-        raise app.UsageError(str(err)) from err
-    timing = dict(warmup=3, repeat=30) if FLAGS.value else dict(warmup=5, repeat=60)
-    rounds = ROUNDS.value or (1 if FLAGS.value else 5)
-    size = SIZE.value
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    args = flags.FLAGS
+    check_outputs("render", args.output, args.record)
+    timing = dict(warmup=3, repeat=30) if args.quick else dict(warmup=5, repeat=60)
+    rounds = args.rounds or (1 if args.quick else 5)
+    size = args.size
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
     cube = trimesh.creation.box((0.5, 0.5, 0.5))
     chair, chair_points = chair_mesh()
@@ -107,9 +112,10 @@ def main(argv: list[str]) -> None:
     print(f"load average (2 cores shared with others) per round: {loads}")
     for path in write_results("render", rows, extra={"size": size, "rounds": rounds,
                                                      "load_average": loads},
-                              output=OUTPUT.value, record=RECORD.value):
+                              output=args.output, record=args.record):
         print(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    define_flags()
+    cli.run(main)

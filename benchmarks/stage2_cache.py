@@ -1,36 +1,37 @@
 """Frozen-encoder stage 2: train steps/s on cached descriptor maps vs encoding every step.
 
-  python -m benchmarks.stage2_cache [--config=experiments/configs/cpu_full.py] [--record]
+  python -m benchmarks.stage2_cache [--config=cpu_full] [--rounds=5] [--repeat=10] [--record]
 
 Both steps are the project's own (``stages.pose_stage`` builds the same ones): the
 uncached step runs augmentation, the frozen encoder and the pose network on images; the cached
 step runs the pose network on float16 maps from ``train.feature_cache``. Same model, batch,
 optimiser and state; the two are timed in alternating rounds so that machine noise hits both,
 and the ratio of medians is the figure to quote. Also reported: the one-off cost of building
-the cache, per image and copy.
+the cache, per image and copy. The shapes are the config's (``data.image_size``,
+``pose.batch_size``, the model): ``--config`` takes a shipped config's name or a file, with
+its ``get_config`` argument after a colon (``--config=cpu_full:smoke``).
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import statistics
 import time
-from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import app, flags
 from flax import nnx
 
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
 from benchmarks.harness import (
-    add_output_arguments,
-    check_outputs,
     format_table,
     median_us,
     write_results,
 )
-from mvkp_jax import losses, runtime
+from mvkp_jax import cli, losses, runtime
 from mvkp_jax.model_config import pose_bins, pose_model_config
 from mvkp_jax.models.pose_model import CorrespondencePoseModel
 from mvkp_jax.train import feature_cache
@@ -41,11 +42,16 @@ from mvkp_jax.train.state import make_train_step
 NAME = "stage2_cache"
 
 
-def _load_config(path: str):
-    spec = importlib.util.spec_from_file_location("bench_config", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    config = module.get_config()
+def _load_config(spec: str):
+    """The config ``spec`` (a shipped name or a file, ``:arg`` for its ``get_config``) with
+    the encoder frozen."""
+    path, colon, arg = cli.config_path(spec).partition(":")
+    file_spec = importlib.util.spec_from_file_location("bench_config", path)
+    if file_spec is None:
+        raise app.UsageError(f"--config {spec}: not a config name or a .py file")
+    module = importlib.util.module_from_spec(file_spec)
+    file_spec.loader.exec_module(module)
+    config = module.get_config(arg) if colon else module.get_config()
     config.pose.finetune_encoder = False
     return config
 
@@ -105,23 +111,24 @@ def time_steps(steps, batches, state, *, rounds: int, repeat: int) -> dict[str, 
     return {k: statistics.median(v) for k, v in out.items()}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="experiments/configs/cpu_full.py",
-                        help="experiment config whose model and batch size are timed")
-    parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
-    parser.add_argument("--repeat", type=int, default=10, help="steps timed per round")
-    add_output_arguments(parser, NAME)
-    args = parser.parse_args(argv)
-    try:
-        check_outputs(NAME, args.output, args.record)
-    except ValueError as err:
-        parser.error(str(err))
-    return args
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_string("config", "cpu_full", "Experiment config whose model and batch size "
+                        "are timed: a shipped config's name or a file.", flag_values=fv)
+    flags.DEFINE_integer("rounds", 5, "Alternating timing rounds.", lower_bound=1,
+                         flag_values=fv)
+    flags.DEFINE_integer("repeat", 10, "Steps timed per round.", lower_bound=1, flag_values=fv)
+    bench_flags.define_output_flags(NAME, fv)
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    args = flags.FLAGS
+    check_outputs(NAME, args.output, args.record)
     runtime.enable_compilation_cache()
     config = _load_config(args.config)
     steps, batches, state, encode, images = build(config)
@@ -145,4 +152,5 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    define_flags()
+    cli.run(main)

@@ -1,6 +1,6 @@
 """One Adam train step, JAX (the project's ``make_train_step``) vs PyTorch CPU eager.
 
-    python -m benchmarks.train_step [--quick] [--cases descriptor_cpu,pose_cpu] [--xla-sweep]
+    python -m benchmarks.train_step [--quick] [--cases=descriptor_cpu,pose_cpu] [--xla_sweep]
 
 Cases (inputs are random; timings do not depend on the values):
 
@@ -14,24 +14,28 @@ Cases (inputs are random; timings do not depend on the values):
   encoder forward, correspondence maps, pose network forward/backward
   (``make_pose_loss_fn`` and the stage's optimiser with the encoder frozen).
 
+``--batch`` and ``--image_size`` replace every chosen case's batch and input side (default:
+each case's own).
+
 JAX: ``stage_train_state`` + ``make_train_step`` (jitted, donated state), median of N steps
 after warm-up. PyTorch: the same architecture (``peers/train_step_torch.py``, parameter counts
 checked equal), same batch, ``torch.set_num_threads(cores)``. Both also time the forward
 loss alone and forward + backward (no optimiser), which gives the time split. The machine
 is shared and noisy: everything is repeated ``--rounds`` times, keeping each best median.
-``--xla-sweep`` re-runs the JAX side in child processes under candidate ``XLA_FLAGS``.
+``--xla_sweep`` re-runs the JAX side in child processes under candidate ``XLA_FLAGS``.
 Writes ``--output`` (default ``runs/benchmarks/train_step.json``; ``--record``: also the
-tracked ``benchmarks/results/train_step.json``).
+tracked ``benchmarks/results/train_step.json``). The hyphenated spellings of the recorded
+commands (``--compare-layers``) still work.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
 import subprocess
 import sys
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -40,11 +44,12 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from absl import app, flags
 from flax import nnx
 
+from benchmarks import bench_flags
+from benchmarks.bench_flags import check_outputs
 from benchmarks.harness import (
-    add_output_arguments,
-    check_outputs,
     format_table,
     median_us,
     timed_once_us,
@@ -53,7 +58,7 @@ from benchmarks.harness import (
 from benchmarks.peers.subprocess_peer import REPO_ROOT, run_torch_script, torch_python
 from mvkp_jax.configs import default as default_config
 from mvkp_jax.configs import paper as paper_config
-from mvkp_jax import losses, runtime
+from mvkp_jax import cli, losses, runtime
 from mvkp_jax.decoding import encode_angles
 from mvkp_jax.keypoints import get_schema
 from mvkp_jax.losses.pose import POSE_LOSS_KINDS
@@ -72,7 +77,7 @@ from mvkp_jax.train.pose import make_pose_loss_fn
 from mvkp_jax.train.state import make_train_step
 
 TORCH_SCRIPT = Path(__file__).resolve().parent / "peers" / "train_step_torch.py"
-# Candidate XLA CPU flags for --xla-sweep ("" = the defaults).
+# Candidate XLA CPU flags for --xla_sweep ("" = the defaults).
 XLA_SWEEP = ("", "--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_onednn=true",
              "--xla_cpu_experimental_onednn_custom_call=true", "--xla_cpu_use_xnnpack=true",
              "--xla_cpu_enable_fast_math=true", "--xla_cpu_use_thunk_runtime=false")
@@ -329,49 +334,65 @@ def split_row(case: str, impl: str, t: dict[str, Any]) -> dict[str, Any]:
             "optimizer_us": step - grad, "step_us": step}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="CPU cases only, few repeats, no time split (< 90 s)")
-    parser.add_argument("--cases", default=None,
-                        help=f"comma-separated subset of {sorted(CASES)}")
-    parser.add_argument("--rounds", type=int, default=None, help="repeat everything, keep best")
-    parser.add_argument("--no-torch", action="store_true")
-    parser.add_argument("--compare-layers", action="store_true",
-                        help="also time the JAX step with the reference layers "
-                             "(layers.reference_layers()), interleaved with the fast ones")
-    parser.add_argument("--xla-sweep", action="store_true",
-                        help="also time the JAX step under each of XLA_SWEEP's XLA_FLAGS")
-    parser.add_argument("--child", action="store_true",
-                        help="(internal) time JAX only, print one JSON line, write nothing")
-    add_output_arguments(parser, "train_step")
-    args = parser.parse_args(argv)
-    if not args.child:
-        try:
-            check_outputs("train_step", args.output, args.record)
-        except ValueError as err:
-            parser.error(str(err))
-    names = args.cases.split(",") if args.cases else list(QUICK_CASES if args.quick else CASES)
+def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """This benchmark's flags (``bench_flags``: defined only when it runs as a command)."""
+    fv = flag_values
+    flags.DEFINE_bool("quick", False, "CPU cases only, few repeats, no time split (< 90 s).",
+                      flag_values=fv)
+    flags.DEFINE_list("cases", None, f"Comma-separated subset of {sorted(CASES)} (default: "
+                      "all; --quick: the CPU ones).", flag_values=fv)
+    flags.DEFINE_integer("batch", None, "Query images per step of every case (default: each "
+                         "case's own).", lower_bound=1, flag_values=fv)
+    flags.DEFINE_integer("image_size", None, "Input side of every case, pixels (default: each "
+                         "case's config's).", lower_bound=16, flag_values=fv)
+    flags.DEFINE_integer("rounds", None, "Repeat everything, keep the best (default 1 with "
+                         "--quick, else 2).", flag_values=fv)
+    flags.DEFINE_bool("no_torch", False, "Skip the PyTorch peer.", flag_values=fv)
+    flags.DEFINE_bool("compare_layers", False, "Also time the JAX step with the reference "
+                      "layers (layers.reference_layers()), interleaved with the fast ones.",
+                      flag_values=fv)
+    flags.DEFINE_bool("xla_sweep", False, "Also time the JAX step under each of XLA_SWEEP's "
+                      "XLA_FLAGS.", flag_values=fv)
+    flags.DEFINE_bool("child", False, "(internal) Time JAX only, print one JSON line, write "
+                      "nothing.", flag_values=fv)
+    bench_flags.define_output_flags("train_step", fv)
+    bench_flags.define_old_spellings(fv, "no_torch", "compare_layers", "xla_sweep")
+    flags.adopt_module_key_flags(bench_flags, flag_values=fv)
+    flags.adopt_module_key_flags(cli, flag_values=fv)  # --verbose in --help
+
+
+def options(fv: flags.FlagValues) -> types.SimpleNamespace:
+    """What ``main`` runs, from the parsed flags; refuses an unknown case
+    (``app.UsageError``) and, unless ``--child``, an output it would not write."""
+    if not fv.child:
+        check_outputs("train_step", fv.output, fv.record)
+    names = fv.cases or list(QUICK_CASES if fv.quick else CASES)
     unknown = sorted(set(names) - set(CASES))
     if unknown:
-        parser.error(f"--cases: unknown {unknown}; valid: {sorted(CASES)}")
-    args.case_list = [CASES[n] for n in names]
-    args.rounds = args.rounds or (1 if args.quick else 2)
-    args.timing = {"warmup": 1, "repeat": 2} if args.quick else {"warmup": 1, "repeat": 5}
-    args.split = not args.quick
-    return args
+        raise app.UsageError(f"--cases: unknown {unknown}; valid: {sorted(CASES)}")
+    sizes = {k: v for k, v in (("batch", fv.batch), ("image_size", fv.image_size))
+             if v is not None}
+    return types.SimpleNamespace(
+        case_list=[dataclasses.replace(CASES[n], **sizes) for n in names],
+        overrides=[f"--{k}={v}" for k, v in sizes.items()],
+        rounds=fv.rounds or (1 if fv.quick else 2),
+        timing={"warmup": 1, "repeat": 2} if fv.quick else {"warmup": 1, "repeat": 5},
+        split=not fv.quick, quick=fv.quick, child=fv.child, no_torch=fv.no_torch,
+        compare_layers=fv.compare_layers, xla_sweep=fv.xla_sweep, output=fv.output,
+        record=fv.record)
 
 
-def xla_sweep(cases: Sequence[Case], timing: dict[str, int]) -> list[dict[str, Any]]:
-    """JAX step medians under each candidate XLA_FLAGS (child processes; failures recorded)."""
+def xla_sweep(cases: Sequence[Case], overrides: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """JAX step medians under each candidate XLA_FLAGS (child processes given ``overrides``,
+    e.g. ``--batch=2``; failures recorded)."""
     rows = []
-    for flags in XLA_SWEEP:
-        env = {**os.environ, "XLA_FLAGS": flags}
-        cmd = [sys.executable, "-m", "benchmarks.train_step", "--child", "--cases",
-               ",".join(c.name for c in cases)]
+    for xla_flags in XLA_SWEEP:
+        env = {**os.environ, "XLA_FLAGS": xla_flags}
+        cmd = [sys.executable, "-m", "benchmarks.train_step", "--child",
+               "--cases=" + ",".join(c.name for c in cases), *overrides]
         proc = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env,
                               cwd=REPO_ROOT, timeout=1800)
-        row: dict[str, Any] = {"xla_flags": flags or "(default)"}
+        row: dict[str, Any] = {"xla_flags": xla_flags or "(default)"}
         if proc.returncode != 0:
             row["error"] = proc.stderr.strip().splitlines()[-1][:200] if proc.stderr else "?"
         else:
@@ -380,8 +401,10 @@ def xla_sweep(cases: Sequence[Case], timing: dict[str, int]) -> list[dict[str, A
     return rows
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    args = options(flags.FLAGS)
     runtime.enable_compilation_cache()
     load_start = os.getloadavg()
     threads = len(os.sched_getaffinity(0))
@@ -449,7 +472,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(format_table(split))
         extra["split"] = split
     if args.xla_sweep:
-        sweep = xla_sweep([c for c in args.case_list if c.preset == "cpu"], args.timing)
+        sweep = xla_sweep([c for c in args.case_list if c.preset == "cpu"], args.overrides)
         print(format_table(sweep))
         extra["xla_sweep"] = sweep
     print(f"param counts: {counts}")
@@ -459,4 +482,5 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    define_flags()
+    cli.run(main)

@@ -1,11 +1,13 @@
 """Benchmarks write to --output (default under runs/); the tracked results only with --record."""
 
+import importlib
 import json
 from pathlib import Path
 
 import pytest
+from absl import app
 
-from benchmarks import harness
+from benchmarks import bench_flags, harness
 
 ROWS = [{"case": "a", "jax_us": 1.5}]
 
@@ -65,13 +67,27 @@ def test_a_plot_is_replaced_only_beside_our_result(tmp_path):
                               suffixes=(".json", ".png"))
 
 
-def test_argparse_benchmarks_take_output_and_record(tmp_path):
+BENCHMARKS = ("correspondence", "train_step", "inference", "render", "make_data",
+              "stage2_cache", "conv_grad")
+
+
+@pytest.mark.parametrize("name", BENCHMARKS)
+def test_every_benchmark_takes_output_and_record(name):
+    module = importlib.import_module(f"benchmarks.{name}")
+    fv = bench_flags.parse_flags(module.define_flags, [])
+    assert fv.output == f"runs/benchmarks/{name}.json" and not fv.record
+    assert bench_flags.parse_flags(module.define_flags, ["--output=o.json", "--record"]).record
+
+
+def test_an_output_is_checked_before_anything_runs(tmp_path):
     from benchmarks import inference
 
-    args = inference.parse_args([])
-    assert args.output == Path("runs/benchmarks/inference.json") and not args.record
-    args = inference.parse_args(["--output", str(tmp_path / "i.json"), "--record"])
-    assert args.output == tmp_path / "i.json" and args.record
+    def options(*argv):
+        return inference.options(bench_flags.parse_flags(inference.define_flags, argv))
+
+    args = options(f"--output={tmp_path / 'i.json'}", "--record")
+    assert Path(args.output) == tmp_path / "i.json" and args.record
     (tmp_path / "taken.json").write_text("[]")
-    with pytest.raises(SystemExit):
-        inference.parse_args(["--output", str(tmp_path / "taken.json")])
+    # A usage error: one line and exit status 2 from ``cli.run``, before any timing.
+    with pytest.raises(app.UsageError, match="taken.json exists and is not"):
+        options(f"--output={tmp_path / 'taken.json'}")

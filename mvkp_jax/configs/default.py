@@ -20,12 +20,12 @@ def _loss_section(name: str) -> ml_collections.ConfigDict:
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
-    c.name = "default"
-    c.category = "chair"
-    c.seed = 0
+    c.name = "default"  # the config's name, in reports and workdirs
+    c.category = "chair"  # object class: an embedded one or a registered category folder
+    c.seed = 0  # seed of initialisation, batches, augmentation and the data draws
     # "method": stage 1 descriptors + stage 2 pose network. "baseline": direct viewpoint
     # classification from the image with the same encoder trunk and budget.
-    c.method = "method"
+    c.method = "method"  # "method" (the two stages) or "baseline" (direct classification)
 
     c.data = ml_collections.ConfigDict()
     c.data.source = "synthetic"  # synthetic, or a data.real source (folder, pascal3d, ...)
@@ -33,17 +33,17 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # ShapeNetCore v1 root holding the class's template model (docs/method.md section 4);
     # "" = the embedded procedural template of mvkp_jax.shapes.
     c.data.template_root = ""
-    c.data.image_size = 96
-    c.data.num_train = 1200
-    c.data.num_val = 150
-    c.data.num_test = 300
+    c.data.image_size = 96  # side of the square input images, pixels
+    c.data.num_train = 1200  # training images (synthetic)
+    c.data.num_val = 150  # validation images (checkpoint choice, confidence calibration)
+    c.data.num_test = 300  # in-family test images
     # Shifted test splits of the synthetic set, scored beside `test` in every report (0: off):
     # held-out styles never seen in training (office chairs, stools: the out-of-family gap)
     # and held-out textures, lights and photographs (the appearance gap).
-    c.data.num_test_ood = 300
-    c.data.num_test_appearance = 300
+    c.data.num_test_ood = 300  # test images of the held-out styles (0: no such split)
+    c.data.num_test_appearance = 300  # appearance-shifted test images (0: no such split)
     # True: train, val and test hold no instance of the held-out styles (the out-of-family
-    # measurement). False: every split draws from every style; needs num_test_ood = 0. At the
+    # measurement); False: every split draws from every style (needs num_test_ood = 0). At the
     # quick scale that did not raise the held-out styles' scores (1,200 of their chairs, 5
     # seeds) and cost in-family 0.016-0.044 (docs/experiments/2026-12-24-full-style-coverage.md).
     c.data.hold_out_styles = True
@@ -59,15 +59,17 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # Pose-labelled images for stage 2 and the baseline: the first n of a fixed draw of the
     # training images (0: all). Stage 1 still sees every training image's keypoints.
     c.data.num_pose_labels = 0
-    c.data.num_template_renders = 400  # the authors used 8,000 per class
+    c.data.num_template_renders = 400  # stage-1 renders of the template (the authors: 8,000)
     c.data.regime = "N"  # N: real-like only; D: adds clean renders of other instances
-    c.data.num_clean_renders = 1200
-    c.data.backgrounds_dir = ""
+    c.data.num_clean_renders = 1200  # regime D: clean renders of other instances
+    c.data.backgrounds_dir = ""  # folder of background photos ("": the bundled ones)
     c.data.augment = ml_collections.ConfigDict()
-    c.data.augment.color_prob = 0.4
-    c.data.augment.color_range = (0.8, 1.2)
-    c.data.augment.resize_prob = 0.4
-    c.data.augment.resize_fractions = (0.25, 0.5)  # 224 -> 56 or 112 in the authors' code
+    c.data.augment.color_prob = 0.4  # probability of scaling an image's RGB channels
+    c.data.augment.color_range = (0.8, 1.2)  # range of each channel's factor
+    c.data.augment.resize_prob = 0.4  # probability of resizing an image down and back up
+    # Resize an image down to one of these fractions of its side (224 -> 56 or 112 in the
+    # authors' code).
+    c.data.augment.resize_fractions = (0.25, 0.5)
     # Stage 2 and the baseline: mirror an example left-right with this probability, its label
     # with it (mvkp_jax.train.augment; not in the authors' recipe). 0: off. Measured on the
     # quick recipe (3 stage-2 seeds, 2,000 test chairs, paired): in-family Acc_pi/6 +0.031
@@ -78,36 +80,36 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.data.augment.flip_prob = 0.5
 
     c.model = ml_collections.ConfigDict()
-    c.model.num_views = 3
-    c.model.template_elevation = 10.0
+    c.model.num_views = 3  # template views m
+    c.model.template_elevation = 10.0  # elevation of the template views, degrees
     c.model.encoder = ml_collections.ConfigDict()
-    c.model.encoder.width = 0.25
-    c.model.encoder.descriptor_dim = 64
-    c.model.encoder.use_conv_stn = True
+    c.model.encoder.width = 0.25  # channel multiplier of the encoder (1.0: the authors')
+    c.model.encoder.descriptor_dim = 64  # descriptor channels d
+    c.model.encoder.use_conv_stn = True  # conv spatial transformer in inception_4a
     # torchvision's "5x5" Inception branch is 3x3 (its weights need 3); the authors' is 5.
-    c.model.encoder.c5_kernel = 3
-    c.model.encoder.stn_loc_convs = 2  # the authors' affine predictor has 3 convs
+    c.model.encoder.c5_kernel = 3  # kernel of the Inception blocks' "5x5" branch
+    c.model.encoder.stn_loc_convs = 2  # convs of the STN's affine predictor (the authors: 3)
     # The head also sees the whole map's pooled context and each cell's position
     # (``EncoderConfig.global_context``), to tell symmetric copies of a part apart.
     c.model.encoder.global_context = False
     c.model.encoder.pretrained = ""  # torchvision googlenet state_dict exported as .npz
     c.model.correspondence = ml_collections.ConfigDict()
-    c.model.correspondence.variant = "softmax"
-    c.model.correspondence.temperature = 0.05
+    c.model.correspondence.variant = "softmax"  # "softmax" (the paper) or "authors" (their code)
+    c.model.correspondence.temperature = 0.05  # softmax temperature of the maps
     c.model.correspondence.resize_to = 0  # "authors" variant: resize maps to this side (0: no)
     # Also feed the pose net each map's relu(cosine) similarity (match strength), m*N more channels.
     c.model.correspondence.similarity_channels = False
     c.model.pose = ml_collections.ConfigDict()
-    c.model.pose.width = 0.25
-    c.model.pose.use_query_branch = True
-    c.model.pose.dropout = 0.5
+    c.model.pose.width = 0.25  # channel multiplier of the pose network (1.0: the authors')
+    c.model.pose.use_query_branch = True  # the query image's own branch (False: the ablation)
+    c.model.pose.dropout = 0.5  # dropout rate before the elevation and tilt heads
+    # Also give the heads each map's expected position and peak similarity (3*m*N numbers).
+    c.model.pose.keypoint_summary = False
     # Stage-2 training zeroes a part's maps (legs, seat or back, all views) per example with
     # this probability (``correspondence.drop_keypoint_groups``). 0.2 on ``quick``, 5 seeds:
     # held-out styles +0.006 [-0.028, +0.037]; 0.4: +0.009 [-0.024, +0.043]
     # (docs/experiments/2026-12-23-part-dropout.md,
     # docs/experiments/2026-12-23-stage1-levers.md).
-    # Also give the heads each map's expected position and peak similarity (3*m*N numbers).
-    c.model.pose.keypoint_summary = False
     c.model.pose.part_dropout = 0.0
     # Stage-2 training moves each part's maps (all views alike) by up to part_shift of the map
     # side per axis, and each keypoint's by up to keypoint_shift more (``layout_jitter``): a
@@ -116,16 +118,16 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # (docs/experiments/2026-12-24-layout-jitter-style-oracle.md),
     # so 0, 0: off.
     c.model.pose.part_shift = 0.0
-    c.model.pose.keypoint_shift = 0.0
-    c.model.pose.bins = (360, 90, 50)
+    c.model.pose.keypoint_shift = 0.0  # see part_shift: each keypoint's further shift
+    c.model.pose.bins = (360, 90, 50)  # bins of the azimuth, elevation and tilt heads
 
     c.descriptor = ml_collections.ConfigDict()
-    c.descriptor.steps = 1500
-    c.descriptor.batch_size = 8
-    c.descriptor.optimizer = "adam"
-    c.descriptor.learning_rate = 1e-3
-    c.descriptor.weight_decay = 0.0
-    c.descriptor.schedule = "cosine"
+    c.descriptor.steps = 1500  # stage-1 training steps
+    c.descriptor.batch_size = 8  # image and template-render pairs per step
+    c.descriptor.optimizer = "adam"  # a name in optim.OPTIMIZERS or "package.module:callable"
+    c.descriptor.learning_rate = 1e-3  # peak learning rate
+    c.descriptor.weight_decay = 0.0  # weight decay (0: none)
+    c.descriptor.schedule = "cosine"  # a name in optim.SCHEDULES or "package.module:callable"
     # The built-in schedules' keyword arguments (optim.SCHEDULE_KWARGS: cosine's warmup,
     # step's every and factor), here since --config.<field> can set only existing fields.
     c.descriptor.schedule_kwargs = ml_collections.ConfigDict(SCHEDULE_KWARGS)
@@ -155,29 +157,33 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # shapes' proportions (mvkp_jax.train.warp; not in the authors' recipe). 0: off. prob 0.75
     # on ``quick``, 5 stage-1 seeds: held-out styles' PCK@8 -0.006 [-0.016, +0.004]
     # (docs/experiments/2026-12-23-stage1-levers.md).
-    c.descriptor.warp = ml_collections.ConfigDict(WARP_DEFAULTS)
+    c.descriptor.warp = ml_collections.ConfigDict()
+    c.descriptor.warp.prob = WARP_DEFAULTS["prob"]  # probability of warping an image (0: off)
+    c.descriptor.warp.scale = WARP_DEFAULTS["scale"]  # half-range of the log scale per axis
+    c.descriptor.warp.shear = WARP_DEFAULTS["shear"]  # half-range of the shear
+    c.descriptor.warp.elastic = WARP_DEFAULTS["elastic"]  # bend amplitude, a fraction of the side
     # > 0: add this multiple of an auxiliary loss that classifies each skeleton point's
-    # descriptor by the edge it lies on (``train.descriptor.edge_classification_loss``).
-    c.descriptor.edge_classification_weight = 0.0  # 0: off
-    c.descriptor.eval_every = 500
-    c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)
+    # descriptor by the edge it lies on (``train.descriptor.edge_classification_loss``); 0: off.
+    c.descriptor.edge_classification_weight = 0.0
+    c.descriptor.eval_every = 500  # steps between validations (0: at the end only)
+    c.descriptor.pck_thresholds = (4.0, 8.0, 16.0)  # PCK radii of the descriptor report, pixels
 
     c.pose = ml_collections.ConfigDict()
-    c.pose.steps = 3000
-    c.pose.batch_size = 16
-    c.pose.optimizer = "adam"
-    c.pose.learning_rate = 1e-3
-    c.pose.weight_decay = 1e-4
-    c.pose.schedule = "cosine"
-    c.pose.schedule_kwargs = ml_collections.ConfigDict(SCHEDULE_KWARGS)
-    c.pose.loss = "render_for_cnn"
-    c.pose.loss_weights = (1.0, 0.5, 0.5)
+    c.pose.steps = 3000  # stage-2 (or baseline) training steps
+    c.pose.batch_size = 16  # images per step
+    c.pose.optimizer = "adam"  # as descriptor.optimizer
+    c.pose.learning_rate = 1e-3  # peak learning rate
+    c.pose.weight_decay = 1e-4  # weight decay (0: none)
+    c.pose.schedule = "cosine"  # as descriptor.schedule
+    c.pose.schedule_kwargs = ml_collections.ConfigDict(SCHEDULE_KWARGS)  # as descriptor's
+    c.pose.loss = "render_for_cnn"  # a name in losses.POSE_LOSSES or "package.module:callable"
+    c.pose.loss_weights = (1.0, 0.5, 0.5)  # weights of the azimuth, elevation and tilt losses
     # CPU budgets leave the descriptors weak (quick: PCK@8px 0.28), so stage 2 may adapt
     # them. Measured on quick (chair, 600 pose steps): val MedErr 77 / 75 / 85 deg at steps
     # 200 / 400 / 600 fine-tuned vs 100 / 91 / 96 frozen; on test 92.4 vs 88.8, i.e. not
     # conclusive at that budget. The authors froze it (100k steps of ImageNet-initialised
     # descriptor training): see `paper`.
-    c.pose.finetune_encoder = True
+    c.pose.finetune_encoder = True  # stage 2 trains the encoder too (False: frozen)
     # Frozen encoder only: encode every pose image once (K = feature_cache_copies copies:
     # the clean image and K - 1 augmented draws) and train the pose network on the cached
     # maps (mvkp_jax.train.feature_cache). False: encode every step, as before.
@@ -185,10 +191,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # With the encoder frozen: fine-tune its layers from this one on (an ENCODER_LAYERS name,
     # e.g. "head" or "inception4a"; the cache then holds that layer's input). "": none.
     c.pose.finetune_encoder_from = ""
-    c.pose.feature_cache_copies = 2
-    c.pose.feature_cache_dtype = "float16"  # float16 | bfloat16 | float32
-    c.pose.eval_every = 500
-    c.pose.decode = "soft"
+    c.pose.feature_cache_copies = 2  # K of feature_cache: cached copies of each image
+    c.pose.feature_cache_dtype = "float16"  # dtype of the cached maps (or bfloat16, float32)
+    c.pose.eval_every = 500  # steps between validations (0: at the end only)
+    c.pose.decode = "soft"  # angle from the bins: "soft" (weighted mean) or "argmax"
     # Predict from the image and its left-right mirror (mvkp_jax.test_time_flip; every
     # category here is left-right symmetric). Measured on 2,000 held-out chairs, five models:
     # Acc_pi/6 +0.018 to +0.041 at twice the inference cost
@@ -196,12 +202,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.pose.test_time_flip = True
 
     c.checkpoint = ml_collections.ConfigDict()
-    c.checkpoint.every = 250
-    c.checkpoint.keep = 2
+    c.checkpoint.every = 250  # steps between checkpoints
+    c.checkpoint.keep = 2  # checkpoints kept per stage
 
-    c.log_every = 25
-    c.tensorboard = False
-    c.progress = True
+    c.log_every = 25  # steps between logged training metrics
+    c.tensorboard = False  # also write TensorBoard summaries (tensorboardX)
+    c.progress = True  # progress bars on the terminal
     return finish(c, arg)
 
 
